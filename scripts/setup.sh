@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Set up vlacell on a fresh machine: a Python 3.12 virtual environment in .venv with the project installed
+# (editable) and the extras named as arguments (default: dev). Idempotent: re-running only adds what is
+# missing. Needs only PyPI (and Debian's packages once a service needs system libraries).
+#   scripts/setup.sh            # base + dev tools (tests)
+#   scripts/setup.sh dev policy # also LeRobot/torch (about 5 GB)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+extras="${*:-dev}"
+extras="${extras// /,}"
+
+find_python() {
+  local candidate
+  for candidate in "${PYTHON:-}" python3.12 "$(pyenv root 2>/dev/null)/versions/3.12"*/bin/python3.12 \
+    /root/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.12; do
+    [ -n "$candidate" ] || continue
+    if command -v "$candidate" >/dev/null 2>&1 && "$candidate" -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null; then
+      command -v "$candidate"
+      return 0
+    fi
+  done
+  return 1
+}
+
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null; then
+  python="$(find_python)" || { echo "setup: Python 3.12 not found (install it, or set PYTHON=/path/to/python3.12)" >&2; exit 1; }
+  echo "setup: creating .venv with $python"
+  rm -rf .venv
+  "$python" -m venv .venv
+  .venv/bin/python -m pip install --quiet --upgrade pip
+fi
+
+stamp=".venv/.vlacell-installed-$(echo "$extras" | tr ',' '-')"
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing vlacell[$extras]"
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[$extras]"
+  touch "$stamp"
+fi

@@ -1,0 +1,540 @@
+"""The typed Zenoh bus: one session per process, typed publishers and subscriptions, presence, counters.
+
+Threading: the bus is opened, used and closed from one asyncio event loop. Zenoh delivers samples on its own
+threads; the subscription callbacks there only copy the payload, decode and validate it, count it and hand it
+to a :class:`~shared.bridge.BridgeQueue` (the one bridge into asyncio). A malformed payload or one of a
+foreign schema is counted as *rejected*, logged (rate-limited) and dropped; the subscription keeps going.
+
+Publishing (:meth:`Publisher.put`) is synchronous and cheap; on a topic whose QoS is congestion BLOCK it can
+wait while Zenoh's transmission queue is full.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from shared.bridge import BridgeQueue, PutResult, QueueClosed
+from shared.clock import SYSTEM_CLOCK, Clock
+from shared.logs import RateLimitedLog
+from shared.messages import DecodeError, Header, Message, SchemaError, decode_as, encode, encoding_of
+from shared.messages.codec import parse_encoding
+from shared.settings import BusSettings, ZenohMode
+from shared.topics import (
+    Congestion,
+    Delivery,
+    Priority,
+    Topic,
+    cell_pattern,
+    liveliness_key,
+    liveliness_pattern,
+)
+
+log = logging.getLogger(__name__)
+
+_CONGESTION = {Congestion.DROP: zenoh.CongestionControl.DROP, Congestion.BLOCK: zenoh.CongestionControl.BLOCK}
+_PRIORITY = {
+    Priority.REAL_TIME: zenoh.Priority.REAL_TIME,
+    Priority.INTERACTIVE_HIGH: zenoh.Priority.INTERACTIVE_HIGH,
+    Priority.INTERACTIVE_LOW: zenoh.Priority.INTERACTIVE_LOW,
+    Priority.DATA_HIGH: zenoh.Priority.DATA_HIGH,
+    Priority.DATA: zenoh.Priority.DATA,
+    Priority.DATA_LOW: zenoh.Priority.DATA_LOW,
+    Priority.BACKGROUND: zenoh.Priority.BACKGROUND,
+}
+
+
+class BusError(RuntimeError):
+    """The bus is not open, or Zenoh refused an operation."""
+
+
+@dataclass
+class TopicCounters:
+    """Traffic counters of one key expression in one direction set. Thread-safe increments."""
+
+    key: str
+    topic: str
+    sent: int = 0
+    received: int = 0
+    dropped: int = 0
+    rejected: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    last_received_monotonic_ns: int | None = None
+    last_rejection: str = ""
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def add(self, **deltas: int) -> None:
+        """Add to the named counters atomically."""
+        with self._lock:
+            for name, delta in deltas.items():
+                setattr(self, name, getattr(self, name) + delta)
+
+    def snapshot(self) -> dict[str, Any]:
+        """A consistent copy of every counter."""
+        with self._lock:
+            return {
+                "key": self.key,
+                "topic": self.topic,
+                "sent": self.sent,
+                "received": self.received,
+                "dropped": self.dropped,
+                "rejected": self.rejected,
+                "bytes_sent": self.bytes_sent,
+                "bytes_received": self.bytes_received,
+                "last_received_monotonic_ns": self.last_received_monotonic_ns,
+                "last_rejection": self.last_rejection,
+            }
+
+
+@dataclass(frozen=True)
+class Received[M: Message]:
+    """A decoded message with where and when it arrived (monotonic ns of this host)."""
+
+    message: M
+    key: str
+    received_monotonic_ns: int
+
+
+@dataclass(frozen=True)
+class RawSample:
+    """A sample exactly as it crossed the bus (for recording): key, payload bytes, encoding string."""
+
+    key: str
+    payload: bytes
+    encoding: str
+    received_monotonic_ns: int
+    received_wall_ns: int
+
+
+class Publisher[M: Message]:
+    """Typed publisher of one key expression. Create with :meth:`Bus.publisher`. Loop thread only."""
+
+    def __init__(
+        self, bus: Bus, topic: Topic, key: str, zpub: Any, counters: TopicCounters, clock: Clock
+    ) -> None:
+        self._bus = bus
+        self.topic = topic
+        self.key = key
+        self._zpub = zpub
+        self._counters = counters
+        self._clock = clock
+        self._encoding = zenoh.Encoding(encoding_of(topic.message))
+        self._seq = 0
+
+    def header(self, *, stamp_ns: int | None = None, frame_id: str = "") -> Header:
+        """The next header of this publisher: stamp now (or ``stamp_ns``), sequence +1, this service as source."""
+        header = Header(
+            stamp_ns=self._clock.now_ns() if stamp_ns is None else stamp_ns,
+            seq=self._seq,
+            source=self._bus.service,
+            frame_id=frame_id,
+        )
+        self._seq += 1
+        return header
+
+    def put(self, message: M) -> None:
+        """Publish ``message``. Raises ``TypeError`` for a message of another type, :class:`BusError` if closed."""
+        if type(message) is not self.topic.message:
+            raise TypeError(
+                f"topic {self.topic.name} carries {self.topic.message.__name__}, not {type(message).__name__}"
+            )
+        if self._zpub is None:
+            raise BusError(f"publisher on {self.key} is closed")
+        payload = encode(message)
+        try:
+            self._zpub.put(payload, encoding=self._encoding)
+        except zenoh.ZError as exc:
+            raise BusError(f"publishing on {self.key} failed: {exc}") from exc
+        self._counters.add(sent=1, bytes_sent=len(payload))
+
+    def close(self) -> None:
+        """Undeclare the publisher (idempotent)."""
+        if self._zpub is not None:
+            self._zpub.undeclare()
+            self._zpub = None
+
+
+class _SubscriptionBase[T]:
+    """Common part of typed and raw subscriptions: the Zenoh subscriber and the bridge queue."""
+
+    def __init__(self, key: str, queue: BridgeQueue[T], counters: TopicCounters) -> None:
+        self.key = key
+        self.counters = counters
+        self._queue = queue
+        self._zsub: Any = None
+
+    def _attach(self, zsub: Any) -> None:
+        self._zsub = zsub
+
+    async def get(self) -> T:
+        """Wait for the next item. Raises :class:`~shared.bridge.QueueClosed` after :meth:`close`."""
+        return await self._queue.get()
+
+    def get_nowait(self) -> T | None:
+        """The next queued item, or ``None``."""
+        return self._queue.get_nowait()
+
+    async def __aiter__(self) -> AsyncIterator[T]:
+        while True:
+            try:
+                yield await self._queue.get()
+            except QueueClosed:
+                return
+
+    def age_ns(self, now_monotonic_ns: int) -> int | None:
+        """Nanoseconds since the last accepted sample, or ``None`` if none arrived yet."""
+        last = self.counters.last_received_monotonic_ns
+        return None if last is None else now_monotonic_ns - last
+
+    def close(self) -> None:
+        """Undeclare the Zenoh subscriber and close the queue (idempotent)."""
+        if self._zsub is not None:
+            self._zsub.undeclare()
+            self._zsub = None
+        self._queue.close()
+
+
+class Subscription[M: Message](_SubscriptionBase[Received[M]]):
+    """Typed subscription of one topic (one key or all instances of a templated one)."""
+
+    def __init__(
+        self,
+        topic: Topic,
+        key: str,
+        queue: BridgeQueue[Received[M]],
+        counters: TopicCounters,
+        clock: Clock,
+        warn: RateLimitedLog,
+    ) -> None:
+        super().__init__(key, queue, counters)
+        self.topic = topic
+        self._clock = clock
+        self._warn = warn
+        self.latest: M | None = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: decode, validate, count, bridge. Never raises into Zenoh."""
+        try:
+            now = self._clock.monotonic_ns()
+            payload = sample.payload.to_bytes()
+            key = str(sample.key_expr)
+            self.counters.add(received=1, bytes_received=len(payload))
+            try:
+                message = self._decode(payload, str(sample.encoding))
+            except (SchemaError, DecodeError) as exc:
+                reason = str(exc)
+                with self.counters._lock:
+                    self.counters.rejected += 1
+                    self.counters.last_rejection = reason[:500]
+                self._warn.warning(f"reject:{self.key}", "rejected message", key=key, reason=reason[:500])
+                return
+            with self.counters._lock:
+                self.counters.last_received_monotonic_ns = now
+            self.latest = message
+            if self._queue.put(Received(message, key, now)) is not PutResult.QUEUED:
+                self.counters.add(dropped=1)
+        except Exception:
+            log.exception("subscription callback failed", extra={"key": self.key})
+            self.counters.add(dropped=1)
+
+    def _decode(self, payload: bytes, encoding: str) -> M:
+        schema, version = parse_encoding(encoding)
+        want = self.topic.message
+        if schema != want.SCHEMA:
+            raise SchemaError(f"topic {self.topic.name} carries {want.SCHEMA}, payload is {schema}")
+        if version != want.VERSION:
+            raise SchemaError(
+                f"incompatible schema version: {schema} v{version} received, this process reads v{want.VERSION}"
+            )
+        return decode_as(want, payload)  # type: ignore[return-value]
+
+    async def next_message(self) -> M:
+        """Wait for the next message itself (without the envelope)."""
+        return (await self.get()).message
+
+
+class RawSubscription(_SubscriptionBase[RawSample]):
+    """Undecoded subscription of any key expression (the recorder's view of the bus)."""
+
+    def __init__(
+        self, key: str, queue: BridgeQueue[RawSample], counters: TopicCounters, clock: Clock
+    ) -> None:
+        super().__init__(key, queue, counters)
+        self._clock = clock
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: copy and bridge. Never raises into Zenoh."""
+        try:
+            payload = sample.payload.to_bytes()
+            raw = RawSample(
+                str(sample.key_expr),
+                payload,
+                str(sample.encoding),
+                self._clock.monotonic_ns(),
+                self._clock.now_ns(),
+            )
+            self.counters.add(received=1, bytes_received=len(payload))
+            with self.counters._lock:
+                self.counters.last_received_monotonic_ns = raw.received_monotonic_ns
+            if self._queue.put(raw) is not PutResult.QUEUED:
+                self.counters.add(dropped=1)
+        except Exception:
+            log.exception("raw subscription callback failed", extra={"key": self.key})
+            self.counters.add(dropped=1)
+
+
+@dataclass(frozen=True)
+class PresenceEvent:
+    """A service instance appeared (``alive``) or vanished."""
+
+    service: str
+    instance: str
+    alive: bool
+
+
+class Bus:
+    """One Zenoh session of one service in one cell. See the module docstring for threading."""
+
+    def __init__(
+        self,
+        settings: BusSettings,
+        *,
+        cell: str,
+        service: str,
+        instance: str = "",
+        clock: Clock = SYSTEM_CLOCK,
+    ) -> None:
+        self.settings = settings
+        self.cell = cell
+        self.service = service
+        self._instance = instance
+        self.clock = clock
+        self._session: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._token: Any = None
+        self._publishers: list[Publisher[Any]] = []
+        self._subscriptions: list[_SubscriptionBase[Any]] = []
+        self._counters: dict[tuple[str, str], TopicCounters] = {}
+        self._warn = RateLimitedLog(log)
+        self._alive: dict[str, set[str]] = {}
+        self._presence_changed: asyncio.Condition | None = None
+        self._presence_task: asyncio.Task[None] | None = None
+        self._presence_sub: Any = None
+        self._presence_queue: BridgeQueue[zenoh.Sample] | None = None
+        self._listeners: list[Callable[[PresenceEvent], None]] = []
+
+    # -- lifecycle ------------------------------------------------------------------------------------
+
+    @property
+    def instance(self) -> str:
+        """This process's instance name (the Zenoh id unless set)."""
+        return self._instance
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None and not self._session.is_closed()
+
+    @property
+    def connected(self) -> bool:
+        """Open, and linked to at least one peer or router whenever ``connect`` endpoints are configured."""
+        if not self.is_open:
+            return False
+        if not self.settings.connect and self.settings.mode is not ZenohMode.CLIENT:
+            return True
+        info = self._session.info
+        return bool(info.routers_zid() or info.peers_zid())
+
+    async def open(self) -> None:
+        """Open the session, declare this instance's liveliness token, start tracking presence.
+
+        Raises :class:`BusError` if Zenoh cannot open (bad endpoint, port in use, client without router).
+        """
+        if self._session is not None:
+            raise BusError("bus already open")
+        self._loop = asyncio.get_running_loop()
+        config = self.settings.zenoh_config()
+        try:
+            self._session = await asyncio.to_thread(zenoh.open, config)
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot open Zenoh session ({self.settings.mode.value}): {exc}") from exc
+        if not self._instance:
+            self._instance = str(self._session.zid())
+        self._presence_changed = asyncio.Condition()
+        self._presence_queue = BridgeQueue(self._loop, Delivery.LOSSLESS, depth=1024)
+        liveliness = self._session.liveliness()
+        self._presence_sub = liveliness.declare_subscriber(
+            liveliness_pattern(self.cell), self._presence_queue.put, history=True
+        )
+        self._presence_task = asyncio.create_task(self._track_presence(), name="bus-presence")
+        self._token = liveliness.declare_token(liveliness_key(self.cell, self.service, self._instance))
+        log.info(
+            "bus open",
+            extra={"mode": self.settings.mode.value, "zid": str(self._session.zid()), "cell": self.cell},
+        )
+
+    async def close(self, timeout_s: float = 1.0) -> None:
+        """Undeclare everything and close the session within ``timeout_s`` (idempotent)."""
+        if self._session is None:
+            return
+        for sub in self._subscriptions:
+            sub.close()
+        for pub in self._publishers:
+            pub.close()
+        self._subscriptions.clear()
+        self._publishers.clear()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        if self._presence_sub is not None:
+            self._presence_sub.undeclare()
+        if self._presence_queue is not None:
+            self._presence_queue.close()
+        if self._presence_task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._presence_task
+        session, self._session = self._session, None
+        try:
+            await asyncio.wait_for(asyncio.to_thread(session.close), timeout_s)
+        except TimeoutError:
+            log.error("Zenoh session did not close in time", extra={"timeout_s": timeout_s})
+            return
+        log.info("bus closed", extra={"zid": self._instance})
+
+    def _require_open(self) -> Any:
+        if self._session is None or self._loop is None:
+            raise BusError("bus is not open")
+        return self._session
+
+    def _counter(self, key: str, topic: str) -> TopicCounters:
+        counters = self._counters.get((key, topic))
+        if counters is None:
+            counters = self._counters[(key, topic)] = TopicCounters(key, topic)
+        return counters
+
+    # -- publish / subscribe --------------------------------------------------------------------------
+
+    def publisher(self, topic: Topic, **params: str) -> Publisher[Any]:
+        """Declare a typed publisher on ``topic`` (placeholders filled from ``params``) with its QoS."""
+        session = self._require_open()
+        key = topic.key(self.cell, **params)
+        zpub = session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(encoding_of(topic.message)),
+            congestion_control=_CONGESTION[topic.qos.congestion],
+            priority=_PRIORITY[topic.qos.priority],
+            express=topic.qos.express,
+        )
+        pub: Publisher[Any] = Publisher(self, topic, key, zpub, self._counter(key, topic.name), self.clock)
+        self._publishers.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        topic: Topic,
+        *,
+        depth: int | None = None,
+        delivery: Delivery | None = None,
+        **params: str,
+    ) -> Subscription[Any]:
+        """Subscribe to ``topic``: one instance (placeholders in ``params``) or, with none given, all of them.
+
+        ``depth`` and ``delivery`` override the topic's QoS for this subscriber (e.g. a recorder that must not
+        lose stream messages subscribes with ``delivery=LOSSLESS``).
+        """
+        session = self._require_open()
+        assert self._loop is not None
+        key = topic.key(self.cell, **params) if params or not topic.placeholders else topic.pattern(self.cell)
+        queue: BridgeQueue[Received[Any]] = BridgeQueue(
+            self._loop,
+            delivery or topic.qos.delivery,
+            depth or topic.qos.depth,
+            self.settings.lossless_block_timeout_ms / 1000,
+        )
+        sub: Subscription[Any] = Subscription(
+            topic, key, queue, self._counter(key, topic.name), self.clock, self._warn
+        )
+        sub._attach(session.declare_subscriber(key, sub._on_sample))
+        self._subscriptions.append(sub)
+        return sub
+
+    def subscribe_raw(
+        self, key_expr: str, *, depth: int = 4096, delivery: Delivery = Delivery.LOSSLESS
+    ) -> RawSubscription:
+        """Subscribe to any key expression of this cell without decoding (recording, bridging)."""
+        session = self._require_open()
+        assert self._loop is not None
+        if not zenoh.KeyExpr(cell_pattern(self.cell)).includes(zenoh.KeyExpr(key_expr)):
+            raise ValueError(f"{key_expr!r} is outside cell {self.cell!r}")
+        queue: BridgeQueue[RawSample] = BridgeQueue(
+            self._loop, delivery, depth, self.settings.lossless_block_timeout_ms / 1000
+        )
+        sub = RawSubscription(key_expr, queue, self._counter(key_expr, "*raw*"), self.clock)
+        sub._attach(session.declare_subscriber(key_expr, sub._on_sample))
+        self._subscriptions.append(sub)
+        return sub
+
+    def counters(self) -> list[dict[str, Any]]:
+        """Snapshots of every topic's counters (for /metrics)."""
+        return [c.snapshot() for c in self._counters.values()]
+
+    # -- presence -------------------------------------------------------------------------------------
+
+    def alive(self) -> dict[str, set[str]]:
+        """Service name -> instances currently holding a liveliness token in this cell (self included)."""
+        return {service: set(instances) for service, instances in self._alive.items() if instances}
+
+    def on_presence(self, listener: Callable[[PresenceEvent], None]) -> None:
+        """Call ``listener`` on the loop thread for every appearance and disappearance."""
+        self._listeners.append(listener)
+
+    async def wait_for_service(self, service: str, *, present: bool = True, timeout_s: float = 5.0) -> None:
+        """Wait until ``service`` has (or, with ``present=False``, no longer has) an instance alive.
+
+        Raises ``TimeoutError`` after ``timeout_s``.
+        """
+        if self._presence_changed is None:
+            raise BusError("bus is not open")
+        condition = self._presence_changed
+        async with condition:
+            await asyncio.wait_for(
+                condition.wait_for(lambda: bool(self._alive.get(service)) == present), timeout_s
+            )
+
+    async def _track_presence(self) -> None:
+        assert self._presence_queue is not None and self._presence_changed is not None
+        prefix = liveliness_pattern(self.cell).removesuffix("**")
+        while True:
+            try:
+                sample = await self._presence_queue.get()
+            except QueueClosed:
+                return
+            parts = str(sample.key_expr).removeprefix(prefix).split("/")
+            if len(parts) != 2:
+                log.warning("ignoring malformed liveliness key", extra={"key": str(sample.key_expr)})
+                continue
+            service, instance = parts
+            alive = sample.kind == zenoh.SampleKind.PUT
+            instances = self._alive.setdefault(service, set())
+            if alive:
+                instances.add(instance)
+            else:
+                instances.discard(instance)
+            log.info(
+                "service %s", "appeared" if alive else "vanished", extra={"peer": service, "id": instance}
+            )
+            event = PresenceEvent(service, instance, alive)
+            for listener in self._listeners:
+                try:
+                    listener(event)
+                except Exception:
+                    log.exception("presence listener failed", extra={"peer": service})
+            async with self._presence_changed:
+                self._presence_changed.notify_all()

@@ -1,0 +1,64 @@
+"""The ``vlacell`` command: one entry point, a subcommand per service and per tool.
+
+Subcommands are imported only when run, so ``vlacell --help`` stays fast and a service's heavy extras
+(torch, mujoco) load only in the process that needs them. Each subcommand parses its own arguments
+(``vlacell <command> --help``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: ``module:function`` taking the remaining argv and returning an exit status."""
+
+    target: str
+    help: str
+
+    def load(self) -> Callable[[Sequence[str]], int]:
+        module, _, func = self.target.partition(":")
+        entry: Callable[[Sequence[str]], int] = getattr(importlib.import_module(module), func)
+        return entry
+
+
+COMMANDS: dict[str, Command] = {
+    "bus-check": Command(
+        "shared.tools.buscheck:main",
+        "round-trip typed messages through Zenoh via an echo service; report latency",
+    ),
+    "echo": Command("shared.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
+    "router": Command("shared.tools.router:main", "run a Zenoh router (a Python session in router mode)"),
+    "topics": Command("shared.tools.topics:main", "print the topic table: key expressions, messages, QoS"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vlacell",
+        description="vlacell: a robot cell for small vision-language-action models, as Zenoh services.",
+        epilog="Run 'vlacell <command> --help' for a command's own options.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    for name, command in COMMANDS.items():
+        sub.add_parser(name, help=command.help, add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Dispatch to a subcommand; returns its exit status (2 for a usage error)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    if not args or args[0] not in COMMANDS:
+        parser.parse_args(args)  # prints help or the usage error and exits
+        return 2
+    return COMMANDS[args[0]].load()(args[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

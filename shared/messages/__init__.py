@@ -1,0 +1,53 @@
+"""Wire messages of the cell: frozen pydantic models with a common header and a versioned schema name.
+
+Importing this package registers every message class, so :func:`shared.messages.codec.decode` can read
+anything the cell publishes.
+"""
+
+from shared.messages.base import (
+    ArraySpec,
+    Header,
+    Message,
+    NDArray,
+    SchemaError,
+    array,
+    lookup,
+    register,
+    registered,
+)
+from shared.messages.camera import CameraFrame, FrameSet, PixelFormat
+from shared.messages.codec import DecodeError, decode, decode_as, encode, encoding_of, parse_encoding
+from shared.messages.diag import Ping
+from shared.messages.episode import EpisodeEvent, EpisodeEventKind, Outcome
+from shared.messages.policy import ActionChunk, Observation
+from shared.messages.robot import ControlMode, RobotState, TwistCommand
+
+__all__ = [
+    "ActionChunk",
+    "ArraySpec",
+    "CameraFrame",
+    "ControlMode",
+    "DecodeError",
+    "EpisodeEvent",
+    "EpisodeEventKind",
+    "FrameSet",
+    "Header",
+    "Message",
+    "NDArray",
+    "Observation",
+    "Outcome",
+    "Ping",
+    "PixelFormat",
+    "RobotState",
+    "SchemaError",
+    "TwistCommand",
+    "array",
+    "decode",
+    "decode_as",
+    "encode",
+    "encoding_of",
+    "lookup",
+    "parse_encoding",
+    "register",
+    "registered",
+]

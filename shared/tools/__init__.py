@@ -1,0 +1,1 @@
+"""Command-line tools and small utility services of the ``vlacell`` command (bus check, echo, router, topics)."""

@@ -1,0 +1,216 @@
+"""The topic table: every key expression of the cell, its message type and its QoS, in one place.
+
+Key expressions are ``vlacell/<cell>/<path>``; a path may hold ``{placeholders}`` (e.g. the camera name of a
+device stream) that :meth:`Topic.key` fills in. No code outside this module builds key expressions: services
+take a :class:`Topic` from :data:`TOPICS` and ask it for its key.
+
+QoS has two halves:
+- the *publisher* side, handed to Zenoh: congestion control (DROP may lose a message under load, BLOCK waits),
+  priority, express (skip batching);
+- the *subscriber* side, applied by the bus's bridge: ``LATEST`` keeps only the newest ``depth`` messages
+  (drop oldest, never blocks Zenoh) for streams, ``LOSSLESS`` queues up to ``depth`` and applies backpressure
+  for commands and recording.
+"""
+
+from __future__ import annotations
+
+import re
+import string
+from dataclasses import dataclass
+from enum import StrEnum
+
+from shared.messages import (
+    ActionChunk,
+    CameraFrame,
+    EpisodeEvent,
+    FrameSet,
+    Message,
+    Observation,
+    Ping,
+    RobotState,
+    TwistCommand,
+)
+
+ROOT = "vlacell"
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+class Delivery(StrEnum):
+    """Subscriber-side queueing: newest-wins for streams, lossless for commands and recording."""
+
+    LATEST = "latest"
+    LOSSLESS = "lossless"
+
+
+class Congestion(StrEnum):
+    """Publisher-side behaviour when Zenoh's transmission queue is full."""
+
+    DROP = "drop"
+    BLOCK = "block"
+
+
+class Priority(StrEnum):
+    """Zenoh priority classes, highest first."""
+
+    REAL_TIME = "real_time"
+    INTERACTIVE_HIGH = "interactive_high"
+    INTERACTIVE_LOW = "interactive_low"
+    DATA_HIGH = "data_high"
+    DATA = "data"
+    DATA_LOW = "data_low"
+    BACKGROUND = "background"
+
+
+@dataclass(frozen=True)
+class QoS:
+    """Delivery guarantees of a topic (see the module docstring)."""
+
+    delivery: Delivery
+    depth: int
+    congestion: Congestion
+    priority: Priority
+    express: bool
+
+
+STREAM = QoS(Delivery.LATEST, depth=1, congestion=Congestion.DROP, priority=Priority.DATA, express=False)
+CONTROL_STREAM = QoS(
+    Delivery.LATEST, depth=1, congestion=Congestion.DROP, priority=Priority.REAL_TIME, express=True
+)
+COMMAND = QoS(
+    Delivery.LOSSLESS, depth=64, congestion=Congestion.BLOCK, priority=Priority.REAL_TIME, express=True
+)
+EVENT = QoS(
+    Delivery.LOSSLESS, depth=64, congestion=Congestion.BLOCK, priority=Priority.INTERACTIVE_HIGH, express=True
+)
+
+
+def validate_cell(cell: str) -> str:
+    """Return ``cell`` if it is a usable single key-expression chunk, else raise ``ValueError``."""
+    if not _CHUNK.match(cell):
+        raise ValueError(f"cell name {cell!r} must be one chunk of letters, digits, '_' or '-'")
+    return cell
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One row of the topic table."""
+
+    name: str
+    path: str
+    message: type[Message]
+    qos: QoS
+    description: str
+
+    @property
+    def placeholders(self) -> tuple[str, ...]:
+        """The ``{names}`` in the path, in order."""
+        return tuple(field for _, field, _, _ in string.Formatter().parse(self.path) if field)
+
+    def key(self, cell: str, **params: str) -> str:
+        """The concrete key expression for ``cell``; every placeholder must be given.
+
+        Raises ``ValueError`` for a bad cell name, a missing or unexpected placeholder, or a value that is not a
+        single key-expression chunk (wildcards are not allowed here: use :meth:`pattern` to subscribe to all).
+        """
+        validate_cell(cell)
+        wanted = set(self.placeholders)
+        if set(params) != wanted:
+            raise ValueError(f"topic {self.name} needs {sorted(wanted)}, got {sorted(params)}")
+        for name, value in params.items():
+            if not _CHUNK.match(value):
+                raise ValueError(f"{name}={value!r} must be one chunk of letters, digits, '_' or '-'")
+        return f"{ROOT}/{cell}/{self.path.format(**params)}"
+
+    def pattern(self, cell: str) -> str:
+        """A key expression matching every instance of this topic in ``cell`` (placeholders become ``*``)."""
+        validate_cell(cell)
+        return f"{ROOT}/{cell}/{self.path.format(**dict.fromkeys(self.placeholders, '*'))}"
+
+
+def cell_pattern(cell: str) -> str:
+    """A key expression matching every topic of ``cell`` (what the recorder subscribes to)."""
+    return f"{ROOT}/{validate_cell(cell)}/**"
+
+
+def liveliness_key(cell: str, service: str, instance: str) -> str:
+    """The liveliness token key of one running service instance."""
+    for part in (service, instance):
+        if not _CHUNK.match(part):
+            raise ValueError(f"{part!r} must be one chunk of letters, digits, '_' or '-'")
+    return f"{ROOT}/{validate_cell(cell)}/@alive/{service}/{instance}"
+
+
+def liveliness_pattern(cell: str) -> str:
+    """A key expression matching every liveliness token of ``cell``."""
+    return f"{ROOT}/{validate_cell(cell)}/@alive/**"
+
+
+def _table(*topics: Topic) -> dict[str, Topic]:
+    names = [t.name for t in topics]
+    paths = [t.path for t in topics]
+    if len(set(names)) != len(names) or len(set(paths)) != len(paths):
+        raise ValueError("topic names and paths must be unique")
+    return {t.name: t for t in topics}
+
+
+TOPICS: dict[str, Topic] = _table(
+    Topic(
+        "camera.device",
+        "camera/device/{camera}",
+        CameraFrame,
+        STREAM,
+        "raw frames of one camera device (the twin's renderer or a networked camera), consumed by the camera service",
+    ),
+    Topic(
+        "camera.frames",
+        "camera/frames",
+        FrameSet,
+        STREAM,
+        "synchronised frame set of all cameras, published by the camera service at its output rate",
+    ),
+    Topic(
+        "robot.state",
+        "robot/state",
+        RobotState,
+        CONTROL_STREAM,
+        "measured joints, TCP pose, gripper, mode and safety status at the control rate",
+    ),
+    Topic(
+        "robot.command",
+        "robot/command",
+        TwistCommand,
+        COMMAND,
+        "single Cartesian twist / gripper commands (teleop, tools)",
+    ),
+    Topic(
+        "policy.actions",
+        "policy/actions",
+        ActionChunk,
+        COMMAND,
+        "action chunks from the policy service, with the observation stamp and per-step target times",
+    ),
+    Topic(
+        "policy.observations",
+        "policy/observations",
+        Observation,
+        STREAM,
+        "the observation each action chunk was computed from (images, state vector, task), for recording",
+    ),
+    Topic(
+        "episode.events",
+        "episode/events",
+        EpisodeEvent,
+        EVENT,
+        "episode started / stopped, published by the recorder",
+    ),
+    Topic("diag.ping", "diag/ping", Ping, EVENT, "bus round-trip check: requests"),
+    Topic("diag.pong", "diag/pong", Ping, EVENT, "bus round-trip check: echoes of diag/ping"),
+)
+
+
+def topic(name: str) -> Topic:
+    """The table row called ``name``. Raises ``KeyError`` listing the known names."""
+    try:
+        return TOPICS[name]
+    except KeyError:
+        raise KeyError(f"unknown topic {name!r} (known: {', '.join(TOPICS)})") from None

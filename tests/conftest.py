@@ -1,0 +1,115 @@
+"""Shared fixtures: loopback endpoints, child processes that are always reaped, HTTP polling."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from shared.settings import BusSettings
+from shared.tools.buscheck import free_tcp_port
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A fresh TCP loopback endpoint for one test's Zenoh network."""
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+@pytest.fixture
+def cell(request: pytest.FixtureRequest) -> str:
+    """A cell name unique to the test, so concurrent tests never hear each other."""
+    return "t" + str(abs(hash(request.node.nodeid)) % 10**8)
+
+
+def listener(endpoint: str) -> BusSettings:
+    """Bus settings that listen on ``endpoint`` with multicast scouting off."""
+    return BusSettings(listen=(endpoint,), multicast_scouting=False)
+
+
+def connector(endpoint: str) -> BusSettings:
+    """Bus settings that connect to ``endpoint`` with multicast scouting off."""
+    return BusSettings(connect=(endpoint,), multicast_scouting=False)
+
+
+class Processes:
+    """Starts child processes and guarantees they are gone when the test ends."""
+
+    def __init__(self, tmp: Path) -> None:
+        self._tmp = tmp
+        self._procs: list[subprocess.Popen[bytes]] = []
+
+    def start(self, *argv: str, name: str = "child") -> tuple[subprocess.Popen[bytes], Path]:
+        """Start ``python argv...`` with stderr captured to a file; returns the process and that file."""
+        log = self._tmp / f"{name}-{len(self._procs)}.log"
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        with log.open("wb") as sink:
+            proc = subprocess.Popen(
+                [sys.executable, *argv],
+                stdin=subprocess.DEVNULL,
+                stdout=sink,
+                stderr=subprocess.STDOUT,
+                env=env,
+                cwd=REPO,
+            )
+        self._procs.append(proc)
+        return proc, log
+
+    def close(self) -> None:
+        for proc in self._procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self._procs:
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+
+@pytest.fixture
+def processes(tmp_path: Path) -> Iterator[Processes]:
+    procs = Processes(tmp_path)
+    try:
+        yield procs
+    finally:
+        procs.close()
+
+
+def wait_http(
+    url: str,
+    *,
+    status: int = 200,
+    timeout_s: float = 20.0,
+    proc: subprocess.Popen[bytes] | None = None,
+    log: Path | None = None,
+) -> httpx.Response:
+    """Poll ``url`` until it answers ``status``; fail with the child's log if it dies or time runs out."""
+    deadline = time.monotonic() + timeout_s
+    last: object = None
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"process exited with {proc.returncode}:\n{log.read_text() if log else ''}")
+        try:
+            response = httpx.get(url, timeout=1.0)
+            if response.status_code == status:
+                return response
+            last = response.status_code
+        except httpx.TransportError as exc:
+            last = exc
+        time.sleep(0.05)
+    pytest.fail(
+        f"{url} did not answer {status} within {timeout_s} s (last: {last}):\n{log.read_text() if log else ''}"
+    )
