@@ -4,5 +4,5 @@
 # checked byte for byte, with round-trip times printed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev
+scripts/setup.sh dev robot
 exec .venv/bin/vlacell bus-check "$@"

@@ -31,6 +31,20 @@ if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import sys; assert sys.ve
   .venv/bin/python -m pip install --quiet --upgrade pip
 fi
 
+# The MuJoCo twin renders offscreen through EGL (Mesa's software rasteriser on a machine without a GPU).
+if [[ ",$extras," == *",robot,"* || ",$extras," == *",all,"* ]]; then
+  egl_packages="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"
+  if command -v dpkg >/dev/null 2>&1 && ! dpkg -s $egl_packages >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+      echo "setup: installing EGL/Mesa for offscreen rendering ($egl_packages)"
+      DEBIAN_FRONTEND=noninteractive apt-get update -qq
+      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $egl_packages >/dev/null
+    else
+      echo "setup: offscreen rendering needs: $egl_packages (install them with your package manager)" >&2
+    fi
+  fi
+fi
+
 stamp=".venv/.vlacell-installed-$(echo "$extras" | tr ',' '-')"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "setup: installing vlacell[$extras]"

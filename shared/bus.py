@@ -77,6 +77,17 @@ class TopicCounters:
             for name, delta in deltas.items():
                 setattr(self, name, getattr(self, name) + delta)
 
+    def accept(self, now_monotonic_ns: int) -> None:
+        """Record that a valid message was accepted at ``now_monotonic_ns``."""
+        with self._lock:
+            self.last_received_monotonic_ns = now_monotonic_ns
+
+    def reject(self, reason: str) -> None:
+        """Count a rejected message and keep its reason (truncated) for /readyz and /metrics."""
+        with self._lock:
+            self.rejected += 1
+            self.last_rejection = reason[:500]
+
     def snapshot(self) -> dict[str, Any]:
         """A consistent copy of every counter."""
         with self._lock:
@@ -213,11 +224,13 @@ class Subscription[M: Message](_SubscriptionBase[Received[M]]):
         counters: TopicCounters,
         clock: Clock,
         warn: RateLimitedLog,
+        callback: Callable[[Received[M]], None] | None = None,
     ) -> None:
         super().__init__(key, queue, counters)
         self.topic = topic
         self._clock = clock
         self._warn = warn
+        self._callback = callback
         self.latest: M | None = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -230,16 +243,14 @@ class Subscription[M: Message](_SubscriptionBase[Received[M]]):
             try:
                 message = self._decode(payload, str(sample.encoding))
             except (SchemaError, DecodeError) as exc:
-                reason = str(exc)
-                with self.counters._lock:
-                    self.counters.rejected += 1
-                    self.counters.last_rejection = reason[:500]
-                self._warn.warning(f"reject:{self.key}", "rejected message", key=key, reason=reason[:500])
+                self.counters.reject(str(exc))
+                self._warn.warning(f"reject:{self.key}", "rejected message", key=key, reason=str(exc)[:500])
                 return
-            with self.counters._lock:
-                self.counters.last_received_monotonic_ns = now
+            self.counters.accept(now)
             self.latest = message
-            if self._queue.put(Received(message, key, now)) is not PutResult.QUEUED:
+            if self._callback is not None:
+                self._callback(Received(message, key, now))
+            elif self._queue.put(Received(message, key, now)) is not PutResult.QUEUED:
                 self.counters.add(dropped=1)
         except Exception:
             log.exception("subscription callback failed", extra={"key": self.key})
@@ -255,6 +266,13 @@ class Subscription[M: Message](_SubscriptionBase[Received[M]]):
                 f"incompatible schema version: {schema} v{version} received, this process reads v{want.VERSION}"
             )
         return decode_as(want, payload)  # type: ignore[return-value]
+
+    async def get(self) -> Received[M]:
+        """Wait for the next message. Raises :class:`BusError` on a callback subscription, and
+        :class:`~shared.bridge.QueueClosed` after :meth:`close`."""
+        if self._callback is not None:
+            raise BusError(f"subscription to {self.key} delivers to a callback, not a queue")
+        return await super().get()
 
     async def next_message(self) -> M:
         """Wait for the next message itself (without the envelope)."""
@@ -282,8 +300,7 @@ class RawSubscription(_SubscriptionBase[RawSample]):
                 self._clock.now_ns(),
             )
             self.counters.add(received=1, bytes_received=len(payload))
-            with self.counters._lock:
-                self.counters.last_received_monotonic_ns = raw.received_monotonic_ns
+            self.counters.accept(raw.received_monotonic_ns)
             if self._queue.put(raw) is not PutResult.QUEUED:
                 self.counters.add(dropped=1)
         except Exception:
@@ -442,12 +459,18 @@ class Bus:
         *,
         depth: int | None = None,
         delivery: Delivery | None = None,
+        callback: Callable[[Received[Any]], None] | None = None,
         **params: str,
     ) -> Subscription[Any]:
         """Subscribe to ``topic``: one instance (placeholders in ``params``) or, with none given, all of them.
 
         ``depth`` and ``delivery`` override the topic's QoS for this subscriber (e.g. a recorder that must not
         lose stream messages subscribes with ``delivery=LOSSLESS``).
+
+        ``callback``: instead of queueing for an asyncio consumer, call ``callback(received)`` on Zenoh's
+        delivery thread right after validation: the lowest-latency path, for consumers that live on their own
+        thread (the robot's control loop). It must be quick and must not block or call Zenoh; an exception is
+        logged and counted as dropped. Such a subscription has no queue (``get`` raises).
         """
         session = self._require_open()
         assert self._loop is not None
@@ -459,7 +482,7 @@ class Bus:
             self.settings.lossless_block_timeout_ms / 1000,
         )
         sub: Subscription[Any] = Subscription(
-            topic, key, queue, self._counter(key, topic.name), self.clock, self._warn
+            topic, key, queue, self._counter(key, topic.name), self.clock, self._warn, callback
         )
         sub._attach(session.declare_subscriber(key, sub._on_sample))
         self._subscriptions.append(sub)

@@ -33,6 +33,9 @@ COMMANDS: dict[str, Command] = {
         "round-trip typed messages through Zenoh via an echo service; report latency",
     ),
     "echo": Command("shared.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
+    "robot": Command(
+        "services.robot.main:main", "run the robot service (MuJoCo twin or a real UR over RTDE)"
+    ),
     "router": Command("shared.tools.router:main", "run a Zenoh router (a Python session in router mode)"),
     "topics": Command("shared.tools.topics:main", "print the topic table: key expressions, messages, QoS"),
 }

@@ -79,6 +79,12 @@ def create_app(runtime: ServiceRuntime) -> FastAPI:
             "cell": runtime.settings.cell,
             "instance": runtime.bus.instance,
             "checks": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks],
+            # informational: rejected input does not make a service unready, but the reason must be visible
+            "rejections": {
+                c["key"]: {"count": c["rejected"], "last": c["last_rejection"]}
+                for c in runtime.bus.counters()
+                if c["rejected"]
+            },
         }
         return JSONResponse(body, status_code=200 if ready else 503)
 

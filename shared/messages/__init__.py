@@ -20,26 +20,42 @@ from shared.messages.codec import DecodeError, decode, decode_as, encode, encodi
 from shared.messages.diag import Ping
 from shared.messages.episode import EpisodeEvent, EpisodeEventKind, Outcome
 from shared.messages.policy import ActionChunk, Observation
-from shared.messages.robot import ControlMode, RobotState, TwistCommand
+from shared.messages.robot import (
+    ChunkRequest,
+    ControlMode,
+    GripperCommand,
+    JointCommand,
+    PoseCommand,
+    RobotState,
+    TwistCommand,
+)
+from shared.messages.sim import ObjectPose, SceneState, TaskStatus
 
 __all__ = [
     "ActionChunk",
     "ArraySpec",
     "CameraFrame",
+    "ChunkRequest",
     "ControlMode",
     "DecodeError",
     "EpisodeEvent",
     "EpisodeEventKind",
     "FrameSet",
+    "GripperCommand",
     "Header",
+    "JointCommand",
     "Message",
     "NDArray",
+    "ObjectPose",
     "Observation",
     "Outcome",
     "Ping",
     "PixelFormat",
+    "PoseCommand",
     "RobotState",
+    "SceneState",
     "SchemaError",
+    "TaskStatus",
     "TwistCommand",
     "array",
     "decode",

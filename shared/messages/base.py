@@ -24,6 +24,9 @@ from pydantic.functional_validators import AfterValidator, PlainValidator
 WIRE_DTYPES: frozenset[str] = frozenset(
     {"uint8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool"}
 )
+#: the same as little-endian numpy dtypes, by name (dtype.name is slow on the hot path: compare dtypes)
+WIRE_NUMPY_DTYPES: dict[str, np.dtype[Any]] = {name: np.dtype(name).newbyteorder("<") for name in WIRE_DTYPES}
+_WIRE_SET = frozenset(WIRE_NUMPY_DTYPES.values())
 
 
 class SchemaError(ValueError):
@@ -87,7 +90,7 @@ class ArraySpec:
     shape: tuple[int | None, ...] | None = None
 
     def __call__(self, value: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
-        if self.dtype is not None and value.dtype.name != self.dtype:
+        if self.dtype is not None and value.dtype != WIRE_NUMPY_DTYPES.get(self.dtype, self.dtype):
             raise ValueError(f"dtype must be {self.dtype}, got {value.dtype.name}")
         if self.shape is not None:
             ok = value.ndim == len(self.shape) and all(

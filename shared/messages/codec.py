@@ -19,6 +19,7 @@ The schema name and version travel in the Zenoh encoding: ``application/x-vlacel
 from __future__ import annotations
 
 import json
+import math
 import struct
 from enum import Enum
 from typing import Any
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from shared.messages.base import WIRE_DTYPES, Message, SchemaError, lookup
+from shared.messages.base import WIRE_NUMPY_DTYPES, Message, SchemaError, lookup
 
 MAGIC = b"VLC\x01"
 MIME = "application/x-vlacell"
@@ -56,21 +57,31 @@ def parse_encoding(encoding: str) -> tuple[str, int]:
     return name, int(version)
 
 
+_SCALARS = (int, float, str, bool, type(None))
+
+
 def _dump(value: Any, blobs: list[memoryview]) -> Any:
+    """JSON-able body of ``value``; arrays and bytes are appended to ``blobs`` and replaced by descriptors.
+
+    Hot path (every publish): dispatches on the exact type first; a model's ``__dict__`` holds its fields.
+    """
+    kind = type(value)
+    if kind in _SCALARS:
+        return value
     if isinstance(value, BaseModel):
-        return {name: _dump(getattr(value, name), blobs) for name in type(value).model_fields}
-    if isinstance(value, np.ndarray):
+        return {name: _dump(field, blobs) for name, field in value.__dict__.items()}
+    if kind is np.ndarray:
         arr = np.ascontiguousarray(value)
         blobs.append(memoryview(arr).cast("B") if arr.size else memoryview(b""))
         return {"$blob": len(blobs) - 1, "dtype": arr.dtype.name, "shape": list(arr.shape)}
-    if isinstance(value, bytes | bytearray | memoryview):
+    if kind is tuple or kind is list:
+        return [_dump(v, blobs) for v in value]
+    if kind is bytes or kind is bytearray or kind is memoryview:
         blobs.append(memoryview(value).cast("B"))
         return {"$bytes": len(blobs) - 1}
     if isinstance(value, Enum):
         return value.value
-    if isinstance(value, list | tuple):
-        return [_dump(v, blobs) for v in value]
-    if isinstance(value, dict):
+    if kind is dict:
         return {str(k): _dump(v, blobs) for k, v in value.items()}
     return value
 
@@ -105,14 +116,13 @@ def _load(value: Any, buf: memoryview, table: list[tuple[int, int]]) -> Any:
     if isinstance(value, dict):
         if "$blob" in value:
             offset, nbytes = _blob(value["$blob"], table)
-            dtype = value.get("dtype")
+            dt = WIRE_NUMPY_DTYPES.get(value.get("dtype"))  # type: ignore[arg-type]
             shape = value.get("shape")
-            if dtype not in WIRE_DTYPES or not isinstance(shape, list):
+            if dt is None or not isinstance(shape, list) or not all(type(n) is int and n >= 0 for n in shape):
                 raise DecodeError(f"bad array descriptor {value!r}")
-            dt = np.dtype(dtype).newbyteorder("<")
-            count = int(np.prod(shape, dtype=np.int64)) if shape else 1
-            if count < 0 or count * dt.itemsize != nbytes:
-                raise DecodeError(f"array descriptor {shape} x {dtype} does not match its {nbytes} bytes")
+            count = math.prod(shape)
+            if count * dt.itemsize != nbytes:
+                raise DecodeError(f"array descriptor {shape} x {dt.name} does not match its {nbytes} bytes")
             arr = np.frombuffer(buf, dtype=dt, count=count, offset=offset).reshape(shape)
             arr.flags.writeable = False
             return arr

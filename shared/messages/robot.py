@@ -1,4 +1,4 @@
-"""Robot messages: measured state and Cartesian commands.
+"""Robot messages: measured state, commands for every control mode, chunk requests.
 
 Frames: ``base`` is the robot base frame (x forward, z up, metres). Quaternions are (x, y, z, w) with the
 sign made canonical (w >= 0) so a pose has exactly one representation.
@@ -16,6 +16,16 @@ from shared.messages.base import Message, register
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
+Joints = tuple[float, float, float, float, float, float]
+
+
+def check_quaternion(q: Quat, name: str) -> None:
+    """Raise ``ValueError`` unless ``q`` is a unit quaternion with w >= 0."""
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"{name} must be a unit quaternion (norm {norm:.6f})")
+    if q[3] < 0.0:
+        raise ValueError(f"{name} must be canonical (w >= 0)")
 
 
 class ControlMode(StrEnum):
@@ -25,46 +35,50 @@ class ControlMode(StrEnum):
     TWIST = "twist"
     POSE = "pose"
     JOINT = "joint"
+    CHUNK = "chunk"
     HOLD = "hold"
     ESTOP = "estop"
 
 
 @register
 class RobotState(Message):
-    """Measured robot state at one control tick (``header.stamp_ns`` = measurement time).
+    """Measured robot state and the command actually applied, at one control tick.
 
-    ``safety_reasons`` lists why the last applied command differs from the requested one (clamps, stops);
-    empty when the request was applied unchanged.
+    ``header.stamp_ns`` is the measurement time. ``applied_*`` is what the safety layer let through to the
+    motors this tick (never the raw request); ``safety_reasons`` says why it differs from the request (clamps,
+    stops), empty when the request went through unchanged.
     """
 
     SCHEMA = "vlacell.robot.RobotState"
     VERSION = 1
 
-    joint_positions_rad: tuple[float, ...] = Field(min_length=6, max_length=6)
-    joint_velocities_radps: tuple[float, ...] = Field(min_length=6, max_length=6)
+    joint_positions_rad: Joints
+    joint_velocities_radps: Joints
     tcp_position_m: Vec3
     tcp_orientation_xyzw: Quat
+    tcp_linear_mps: Vec3
+    tcp_angular_radps: Vec3
     gripper_position_m: float = Field(ge=0.0)
     mode: ControlMode
+    applied_linear_mps: Vec3
+    applied_angular_radps: Vec3
+    applied_gripper_position_m: float | None = Field(default=None, ge=0.0)
     estop_latched: bool = False
+    protective_stop: bool = False
     safety_reasons: tuple[str, ...] = ()
 
     @model_validator(mode="after")
     def _check_quaternion(self) -> Self:
-        norm = math.sqrt(sum(c * c for c in self.tcp_orientation_xyzw))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"tcp_orientation_xyzw must be a unit quaternion (norm {norm:.6f})")
-        if self.tcp_orientation_xyzw[3] < 0.0:
-            raise ValueError("tcp_orientation_xyzw must be canonical (w >= 0)")
+        check_quaternion(self.tcp_orientation_xyzw, "tcp_orientation_xyzw")
         return self
 
 
 @register
 class TwistCommand(Message):
-    """A Cartesian velocity request in ``header.frame_id`` (``base`` unless stated).
+    """A Cartesian velocity request in the base frame (teleop, tools).
 
-    ``gripper_position_m`` is the requested finger opening (None = leave the gripper as it is).
-    The robot holds the twist until ``timeout_ms`` after ``header.stamp_ns``, then ramps to zero.
+    ``gripper_position_m`` is the requested opening per finger (None = leave the gripper as it is). The robot
+    holds the twist until ``timeout_ms`` after it arrived, or the safety watchdog's bound if shorter.
     """
 
     SCHEMA = "vlacell.robot.TwistCommand"
@@ -74,3 +88,58 @@ class TwistCommand(Message):
     angular_radps: Vec3
     gripper_position_m: float | None = Field(default=None, ge=0.0)
     timeout_ms: int = Field(default=100, gt=0, le=10_000)
+
+
+@register
+class PoseCommand(Message):
+    """Move the TCP to a pose in the base frame, at most at the given speeds (the safety limits still apply)."""
+
+    SCHEMA = "vlacell.robot.PoseCommand"
+    VERSION = 1
+
+    position_m: Vec3
+    orientation_xyzw: Quat
+    max_linear_speed_mps: float = Field(default=0.1, gt=0.0)
+    max_angular_speed_radps: float = Field(default=0.5, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check_quaternion(self) -> Self:
+        check_quaternion(self.orientation_xyzw, "orientation_xyzw")
+        return self
+
+
+@register
+class JointCommand(Message):
+    """Move the joints to positions (radians), at most at ``max_joint_speed_radps`` per joint."""
+
+    SCHEMA = "vlacell.robot.JointCommand"
+    VERSION = 1
+
+    positions_rad: Joints
+    max_joint_speed_radps: float = Field(default=0.5, gt=0.0)
+
+
+@register
+class GripperCommand(Message):
+    """Move the fingers to ``position_m`` of opening per finger (0 = closed)."""
+
+    SCHEMA = "vlacell.robot.GripperCommand"
+    VERSION = 1
+
+    position_m: float = Field(ge=0.0)
+
+
+@register
+class ChunkRequest(Message):
+    """The robot's action executor asks for a new chunk: its queue fell below the threshold fraction.
+
+    ``remaining_steps`` are still queued, ``remaining_s`` of motion; ``last_chunk_stamp_ns`` identifies the chunk
+    being executed (its observation stamp), 0 if none.
+    """
+
+    SCHEMA = "vlacell.robot.ChunkRequest"
+    VERSION = 1
+
+    remaining_steps: int = Field(ge=0)
+    remaining_s: float = Field(ge=0.0)
+    last_chunk_stamp_ns: int = Field(ge=0)

@@ -42,6 +42,7 @@ class BusCheckSettings(ServiceSettings):
     remote: bool = Field(default=False, description="use an echo service already on the bus")
     timeout_s: float = Field(default=5.0, gt=0, description="per-ping and start-up timeout")
     bus: BusSettings = BusSettings(multicast_scouting=False)
+    log_level: str = "WARNING"
 
 
 def _out(text: str) -> None:

@@ -187,6 +187,8 @@ async def test_malformed_and_wrong_version_payloads_are_rejected_and_counted(
     assert metric(text, "vlacell_bus_rejected_total", "camera.frames") == len(bad)
     ready = await asyncio.to_thread(lambda: httpx.get(f"{url}/readyz", timeout=5))
     assert ready.status_code == 200, "rejections must not stop the service"
+    rejection = ready.json()["rejections"][key]
+    assert rejection["count"] == len(bad) and rejection["last"]
     logged = log.read_text()
     assert logged.count("rejected message") >= 1
     assert "incompatible schema version" in logged or "bad magic" in logged
@@ -299,3 +301,37 @@ async def test_raw_subscription_sees_exact_bytes_and_encoding(endpoint: str, cel
     finally:
         await b.close()
         await a.close()
+
+
+async def test_callback_subscription_runs_on_zenoh_thread_without_a_queue(
+    bus: Bus, endpoint: str, cell: str, processes: Processes
+) -> None:
+    import threading
+
+    got: list[tuple[int, str]] = []
+    done = asyncio.Event()
+    loop = asyncio.get_running_loop()
+
+    def on_pong(received: Any) -> None:
+        got.append((received.message.echo_of_seq, threading.current_thread().name))
+        loop.call_soon_threadsafe(done.set)
+
+    pongs = bus.subscribe(topic("diag.pong"), callback=on_pong)
+    processes.start(
+        "-m", "shared.cli", "echo", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
+        "--http-port", "0", name="echo",
+    )  # fmt: skip
+    await bus.wait_for_service("echo", timeout_s=20)
+    pings = bus.publisher(topic("diag.ping"))
+    deadline = time.monotonic() + 10
+    while not done.is_set() and time.monotonic() < deadline:
+        pings.put(Ping(header=pings.header(), sent_monotonic_ns=0, payload=np.zeros(4, np.uint8), checksum=0))
+        try:
+            await asyncio.wait_for(done.wait(), 0.3)
+        except TimeoutError:
+            continue
+    assert got and got[0][1] != threading.current_thread().name
+    from shared.bus import BusError
+
+    with pytest.raises(BusError, match="callback"):
+        await pongs.get()

@@ -42,7 +42,14 @@ def test_every_message_type_in_the_table_is_registered() -> None:
 def test_streams_are_latest_wins_and_commands_lossless() -> None:
     assert topic("camera.frames").qos.delivery is Delivery.LATEST
     assert topic("robot.state").qos.delivery is Delivery.LATEST
-    for name in ("robot.command", "policy.actions", "episode.events"):
+    for name in (
+        "robot.twist",
+        "robot.pose",
+        "robot.joint",
+        "robot.gripper",
+        "policy.actions",
+        "episode.events",
+    ):
         assert topic(name).qos.delivery is Delivery.LOSSLESS
         assert topic(name).qos.congestion.value == "block"
 

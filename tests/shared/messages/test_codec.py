@@ -12,18 +12,25 @@ import pytest
 from shared.messages import (
     ActionChunk,
     CameraFrame,
+    ChunkRequest,
     ControlMode,
     DecodeError,
     EpisodeEvent,
     EpisodeEventKind,
     FrameSet,
+    GripperCommand,
     Header,
+    JointCommand,
     Message,
+    ObjectPose,
     Observation,
     Ping,
     PixelFormat,
+    PoseCommand,
     RobotState,
+    SceneState,
     SchemaError,
+    TaskStatus,
     TwistCommand,
     decode,
     decode_as,
@@ -65,10 +72,41 @@ def examples() -> list[Message]:
             joint_velocities_radps=(0.0,) * 6,
             tcp_position_m=(0.5, 0.1, 0.3),
             tcp_orientation_xyzw=(0.0, 1.0, 0.0, 0.0),
+            tcp_linear_mps=(0.25, 0.0, 0.0),
+            tcp_angular_radps=(0.0, 0.0, 0.0),
             gripper_position_m=0.025,
             mode=ControlMode.TWIST,
+            applied_linear_mps=(0.25, 0.0, 0.0),
+            applied_angular_radps=(0.0, 0.0, 0.0),
+            applied_gripper_position_m=0.0,
             safety_reasons=("linear speed clamped to 0.25 m/s",),
         ),
+        PoseCommand(header=H, position_m=(0.5, 0.0, 0.3), orientation_xyzw=(0.0, 1.0, 0.0, 0.0)),
+        JointCommand(header=H, positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0)),
+        GripperCommand(header=H, position_m=0.01),
+        ChunkRequest(header=H, remaining_steps=20, remaining_s=0.66, last_chunk_stamp_ns=5),
+        SceneState(
+            header=H,
+            objects=(
+                ObjectPose(
+                    name="cube_green",
+                    kind="cube",
+                    color="green",
+                    position_m=(0.6, 0.1, 0.02),
+                    orientation_xyzw=(0.0, 0.0, 0.0, 1.0),
+                ),
+                ObjectPose(
+                    name="box",
+                    kind="box",
+                    color="blue",
+                    shape="square",
+                    position_m=(0.6, -0.3, 0.0),
+                    orientation_xyzw=(0.0, 0.0, 0.0, 1.0),
+                ),
+            ),
+            scenario_seed=3,
+        ),  # fmt: skip
+        TaskStatus(header=H, grasped={"green": True}, in_box={"green": False}),
         TwistCommand(
             header=H, linear_mps=(0.05, 0.0, -0.01), angular_radps=(0.0, 0.0, 0.25), gripper_position_m=0.0
         ),
@@ -122,7 +160,7 @@ def test_decoded_arrays_are_read_only_views() -> None:
 
 
 def test_blobs_are_8_byte_aligned() -> None:
-    chunk = examples()[5]
+    chunk = next(m for m in examples() if isinstance(m, ActionChunk))
     payload = encode(chunk)
     back = decode_as(ActionChunk, payload)
     for arr in (back.actions, back.target_stamps_ns):

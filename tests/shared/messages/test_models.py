@@ -116,8 +116,9 @@ def test_frame_set_never_hides_a_missing_camera(
 
 def _state(quat: tuple[float, float, float, float]) -> RobotState:
     return RobotState(header=H, joint_positions_rad=(0.0,) * 6, joint_velocities_radps=(0.0,) * 6,
-                      tcp_position_m=(0, 0, 0), tcp_orientation_xyzw=quat, gripper_position_m=0.0,
-                      mode=ControlMode.IDLE)  # fmt: skip
+                      tcp_position_m=(0, 0, 0), tcp_orientation_xyzw=quat, tcp_linear_mps=(0, 0, 0),
+                      tcp_angular_radps=(0, 0, 0), gripper_position_m=0.0, mode=ControlMode.IDLE,
+                      applied_linear_mps=(0, 0, 0), applied_angular_radps=(0, 0, 0))  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,165 @@
+"""The robot backend interface, its configuration base and the backend registry.
+
+A backend is the boundary to motion hardware: the MuJoCo twin or a real UR controller. It reads measured
+state and applies *already safety-checked* commands; it never decides limits itself. Every backend is driven
+from one thread (the robot service's control loop): none of these methods is thread-safe unless stated.
+
+Registry: each backend has a config class registered under a name with :func:`register_backend`
+(``mujoco``, ``ur_rtde``); :func:`make_backend` builds a backend from its config and raises
+:class:`UnknownBackendError` for a name nobody registered.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+Vector = np.ndarray[Any, np.dtype[np.float64]]
+
+
+class BackendError(RuntimeError):
+    """The backend cannot do what was asked (connection lost, controller refused, model invalid)."""
+
+
+class UnknownBackendError(ValueError):
+    """No backend is registered under the requested name."""
+
+
+@dataclass(frozen=True)
+class BackendState:
+    """Measured state at one control tick. Positions in metres / radians, base frame, float64 arrays.
+
+    - ``tcp_orientation_xyzw``: unit quaternion (x, y, z, w), canonical sign (w >= 0).
+    - ``jacobian``: (6, 6) TCP Jacobian, rows = linear xyz then angular xyz (base frame), columns = joints.
+    - ``protective_stop``: the controller itself has stopped (a real UR's protective stop; never set by the twin
+      unless it detects an unrecoverable simulation state).
+    """
+
+    stamp_ns: int
+    joint_positions_rad: Vector
+    joint_velocities_radps: Vector
+    tcp_position_m: Vector
+    tcp_orientation_xyzw: Vector
+    tcp_linear_mps: Vector
+    tcp_angular_radps: Vector
+    gripper_position_m: float
+    jacobian: Vector
+    protective_stop: bool = False
+
+
+class RobotBackend(ABC):
+    """Motion hardware behind the safety layer. See the module docstring for threading."""
+
+    #: the backend's native control period in seconds (the twin's control step; 0.002 s for UR e-series RTDE)
+    control_period_s: float
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Open the connection / build the model. Raises :class:`BackendError`."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stop motion and release the connection (idempotent; never raises for an already closed backend)."""
+
+    @abstractmethod
+    def read_state(self) -> BackendState:
+        """The latest measured state. Raises :class:`BackendError` if the connection is lost."""
+
+    @abstractmethod
+    def command_twist(self, linear_mps: Vector, angular_radps: Vector) -> None:
+        """Track this TCP twist (base frame) until the next command. Raises :class:`BackendError`."""
+
+    @abstractmethod
+    def command_gripper(self, position_m: float) -> None:
+        """Move the fingers to ``position_m`` of opening per finger. Raises :class:`BackendError`."""
+
+    @abstractmethod
+    def hold(self) -> None:
+        """Stop the arm now (zero twist with the backend's own fastest safe deceleration)."""
+
+    @abstractmethod
+    def wait_cycle(self) -> None:
+        """Block until the next control cycle: the twin advances its physics by one control period; a real
+        controller waits for its next RTDE period. The control loop calls it once per tick."""
+
+
+class BackendConfig(BaseModel):
+    """Base of backend configurations. Subclasses set ``type`` (a Literal of their registry name)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    type: str
+
+
+_BACKENDS: dict[str, tuple[type[BackendConfig], Callable[[Any], RobotBackend]]] = {}
+
+#: built-in backends, imported on first use so that a real cell never imports MuJoCo (and vice versa)
+BUILTIN_BACKENDS: dict[str, str] = {
+    "mujoco": "services.robot.backends.mujoco",
+    "ur_rtde": "services.robot.backends.ur_rtde",
+}
+
+
+def register_backend[C: type[BackendConfig]](
+    name: str, factory: Callable[[Any], RobotBackend]
+) -> Callable[[C], C]:
+    """Class decorator for a backend config: ``@register_backend("mujoco", MujocoBackend)``.
+
+    Raises ``ValueError`` if ``name`` is already registered to another config class.
+    """
+
+    def decorate(cls: C) -> C:
+        existing = _BACKENDS.get(name)
+        if existing is not None and existing[0] is not cls:
+            raise ValueError(f"backend {name!r} is already registered by {existing[0].__qualname__}")
+        _BACKENDS[name] = (cls, factory)
+        return cls
+
+    return decorate
+
+
+def backend_names() -> list[str]:
+    """The registered and built-in backend names."""
+    return sorted(set(_BACKENDS) | set(BUILTIN_BACKENDS))
+
+
+def config_class(name: str) -> type[BackendConfig]:
+    """The config class registered as ``name`` (importing a built-in backend on first use).
+
+    Raises :class:`UnknownBackendError` for an unknown name; ``ImportError`` if a built-in backend's optional
+    dependency (mujoco, ur_rtde) is not installed.
+    """
+    if name not in _BACKENDS and name in BUILTIN_BACKENDS:
+        importlib.import_module(BUILTIN_BACKENDS[name])
+    try:
+        return _BACKENDS[name][0]
+    except KeyError:
+        raise UnknownBackendError(
+            f"unknown robot backend {name!r} (known: {', '.join(backend_names())})"
+        ) from None
+
+
+def parse_backend_config(value: Any) -> BackendConfig:
+    """Build the config of the backend named by ``value["type"]`` (settings: environment or command line).
+
+    Raises :class:`UnknownBackendError` or pydantic's ``ValidationError``.
+    """
+    if isinstance(value, BackendConfig):
+        return value
+    if not isinstance(value, dict) or "type" not in value:
+        raise ValueError(f"a backend config is a mapping with a 'type' ({', '.join(backend_names())})")
+    return config_class(str(value["type"])).model_validate(value)
+
+
+def make_backend(config: BackendConfig) -> RobotBackend:
+    """Build the backend that ``config`` describes. Raises :class:`UnknownBackendError`."""
+    cls = config_class(config.type)
+    if not isinstance(config, cls):
+        raise TypeError(f"backend {config.type!r} needs a {cls.__name__}, got {type(config).__name__}")
+    return _BACKENDS[config.type][1](config)

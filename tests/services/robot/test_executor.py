@@ -1,0 +1,105 @@
+"""The action executor: timed steps, merging of overlapping chunks, dropping of past steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.robot.executor import WEIGHTS, ActionExecutor, MergeStrategy
+
+P = 33_333_333  # 30 Hz step period, ns
+
+
+def chunk(start_ns: int, n: int, value: float, dims: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    stamps = start_ns + np.arange(n, dtype=np.int64) * P
+    return stamps, np.full((n, dims), value)
+
+
+def test_steps_apply_in_time_and_hold_for_one_period() -> None:
+    ex = ActionExecutor()
+    stamps, actions = chunk(1_000 * P, 3, 0.0)
+    actions[:, 0] = [1, 2, 3]
+    ex.add_chunk(stamps, actions, chunk_stamp_ns=7, now_ns=stamps[0])
+    assert ex.due(stamps[0] - 1) is None
+    assert ex.due(stamps[0]).action[0] == 1  # type: ignore[union-attr]
+    assert ex.due(stamps[0] + P // 2).action[0] == 1  # type: ignore[union-attr]
+    assert ex.due(stamps[1]).action[0] == 2  # type: ignore[union-attr]
+    step = ex.due(stamps[2] + P - 1)
+    assert step is not None and step.action[0] == 3 and step.chunk_stamp_ns == 7
+    assert ex.due(stamps[2] + P) is None, "after its period the last step expires"
+
+
+def test_steps_whose_time_passed_are_dropped_and_counted() -> None:
+    ex = ActionExecutor()
+    stamps, actions = chunk(0, 10, 1.0)
+    result = ex.add_chunk(stamps, actions, chunk_stamp_ns=0, now_ns=int(stamps[4]))
+    assert result.dropped_past == 4 and result.queued == 6
+    ex.due(int(stamps[4]))
+    step = ex.due(int(stamps[7]))  # the control loop stalled for 3 steps
+    assert step is not None and step.stamp_ns == stamps[7]
+    assert ex.dropped_late == 2  # steps 5 and 6 never applied
+
+
+@pytest.mark.parametrize("strategy", list(MergeStrategy), ids=lambda s: s.value)
+def test_overlapping_chunks_merge_with_the_strategy(strategy: MergeStrategy) -> None:
+    ex = ActionExecutor(strategy)
+    old_stamps, old = chunk(0, 10, 1.0)
+    ex.add_chunk(old_stamps, old, chunk_stamp_ns=1, now_ns=0)
+    new_stamps, new = chunk(5 * P + 1_000, 10, 3.0)  # same grid, 1 us jitter
+    result = ex.add_chunk(new_stamps, new, chunk_stamp_ns=2, now_ns=5 * P)
+    assert result.merged == 5 and result.queued == 10
+    w_old, w_new = WEIGHTS[strategy]
+    step = ex.due(int(new_stamps[0]))
+    assert step is not None and step.action[0] == pytest.approx(w_old * 1.0 + w_new * 3.0)
+    assert step.chunk_stamp_ns == 2
+    late = ex.due(int(new_stamps[7]))
+    assert late is not None and late.action[0] == pytest.approx(3.0), (
+        "beyond the old chunk only new steps exist"
+    )
+
+
+def test_unpaired_old_steps_inside_the_new_span_are_superseded() -> None:
+    ex = ActionExecutor(MergeStrategy.LATEST_ONLY)
+    ex.add_chunk(*chunk(0, 10, 1.0), chunk_stamp_ns=1, now_ns=0)
+    new_stamps = np.array([1, 3, 5], dtype=np.int64) * P  # a 15 Hz chunk over a 30 Hz queue
+    result = ex.add_chunk(new_stamps, np.full((3, 2), 2.0), chunk_stamp_ns=2, now_ns=0)
+    assert (result.merged, result.superseded) == (3, 4)  # old steps 0, 2, 4, 6 lie inside the new span
+    seen = []
+    for t in range(0, 11 * P, P):
+        step = ex.due(t)
+        if step is not None and (not seen or seen[-1][0] != step.stamp_ns):
+            seen.append((step.stamp_ns, step.action[0]))
+    assert [s // P for s, _ in seen] == [1, 3, 5, 7, 8, 9]
+    assert [a for _, a in seen] == [2.0, 2.0, 2.0, 1.0, 1.0, 1.0]
+
+
+def test_needs_chunk_below_threshold_and_when_empty() -> None:
+    ex = ActionExecutor(request_threshold=0.5)
+    assert ex.needs_chunk(0), "an empty executor asks for its first chunk"
+    stamps, actions = chunk(0, 10, 0.0)
+    ex.add_chunk(stamps, actions, chunk_stamp_ns=0, now_ns=0)
+    assert not ex.needs_chunk(int(stamps[3]))  # 6 of 10 left
+    assert ex.needs_chunk(int(stamps[5]))  # 4 of 10 left
+    assert ex.remaining_s(int(stamps[5])) == pytest.approx(5 * P / 1e9, rel=1e-6)
+
+
+def test_clear_preempts_everything() -> None:
+    ex = ActionExecutor()
+    ex.add_chunk(*chunk(0, 10, 0.0), chunk_stamp_ns=0, now_ns=0)
+    ex.due(0)
+    assert ex.clear() == 10
+    assert ex.due(P) is None
+
+
+@pytest.mark.parametrize(
+    ("stamps", "actions", "error"),
+    [
+        (np.array([0, 0], np.int64), np.zeros((2, 1)), "increase strictly"),
+        (np.array([0, 1], np.int64), np.array([[np.nan], [0.0]]), "finite"),
+        (np.array([0], np.int64), np.zeros((2, 1)), "needs"),
+        (np.zeros(0, np.int64), np.zeros((0, 1)), "needs"),
+    ],
+)
+def test_bad_chunks_are_refused(stamps: np.ndarray, actions: np.ndarray, error: str) -> None:
+    with pytest.raises(ValueError, match=error):
+        ActionExecutor().add_chunk(stamps, actions, chunk_stamp_ns=0, now_ns=0)
