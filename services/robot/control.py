@@ -85,7 +85,8 @@ class Tick:
 
 
 class ControlLoop:
-    """Runs the control thread. ``on_tick`` is called on that thread after every tick (publishing)."""
+    """Runs the control thread. ``on_tick`` is called on that thread after every tick (publishing). The thread
+    owns the backend from :meth:`start` on: when it exits it holds the arm and closes the backend."""
 
     def __init__(
         self,
@@ -116,6 +117,7 @@ class ControlLoop:
         self._gripper_target: float | None = None
         self._gripper_sent: float | None = None
         self._stop = threading.Event()
+        self.closed = threading.Event()
         self._thread: threading.Thread | None = None
         self.ticks = 0
         self.last_tick_monotonic_ns = 0
@@ -135,7 +137,7 @@ class ControlLoop:
         self._thread.start()
 
     def stop(self, timeout_s: float = 1.0) -> None:
-        """Stop the thread after its current tick, then hold the arm. Idempotent."""
+        """Stop the thread after its current tick; it holds the arm and closes the backend. Idempotent."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
@@ -166,6 +168,10 @@ class ControlLoop:
                 self.backend.hold()
             except BackendError:
                 log.exception("could not hold the arm while stopping")
+            finally:
+                # The backend's resources can be thread-bound (the twin's OpenGL contexts): close it here.
+                self.backend.close()
+            self.closed.set()
 
     # -- one tick -------------------------------------------------------------------------------------
 

@@ -105,7 +105,7 @@ def examples() -> list[Message]:
                 ),
             ),
             scenario_seed=3,
-        ),  # fmt: skip
+        ),
         TaskStatus(header=H, grasped={"green": True}, in_box={"green": False}),
         TwistCommand(
             header=H, linear_mps=(0.05, 0.0, -0.01), angular_radps=(0.0, 0.0, 0.25), gripper_position_m=0.0

@@ -1,0 +1,42 @@
+"""Settings of the robot service (environment prefix ``VLACELL_ROBOT_``; ``vlacell robot --help`` lists all).
+
+The backend is chosen by ``backend.type`` (``mujoco`` default, ``ur_rtde`` for a real UR); its own fields sit
+beside it: ``VLACELL_ROBOT_BACKEND__TYPE=ur_rtde VLACELL_ROBOT_BACKEND__HOST=192.168.1.10``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BeforeValidator, Field
+from pydantic_settings import SettingsConfigDict
+
+from services.robot.backends.base import BackendConfig, parse_backend_config
+from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
+from services.robot.executor import MergeStrategy
+from services.robot.safety import SafetyLimits
+from shared.settings import ServiceSettings
+
+
+class RobotSettings(ServiceSettings):
+    """Everything the robot service reads at start."""
+
+    model_config = SettingsConfigDict(env_prefix="VLACELL_ROBOT_")
+
+    http_port: int = 8003
+    backend: Annotated[BackendConfig, BeforeValidator(parse_backend_config)] = Field(
+        default_factory=lambda: parse_backend_config({"type": "mujoco"})
+    )
+    limits: SafetyLimits = SafetyLimits()
+    action_names: tuple[str, ...] = REFERENCE_ACTION_NAMES
+    action_mapping: ActionMapping = ActionMapping()
+    merge_strategy: MergeStrategy = MergeStrategy.WEIGHTED_AVERAGE
+    chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+    chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
+    realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
+    camera_rate_hz: float = Field(default=30.0, gt=0.0, le=120.0, description="twin camera device streams")
+    publish_cameras: bool = True
+    scene_rate_hz: float = Field(default=10.0, gt=0.0, description="twin ground truth and task signals")
+    tick_stale_periods: int = Field(
+        default=25, gt=0, description="/readyz fails after this many missed ticks"
+    )

@@ -1,0 +1,157 @@
+"""The robot service as a process: the twin behind Zenoh and HTTP, driven from this test process."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+from services.robot.compat import REFERENCE_ACTION_NAMES
+from shared.bus import Bus, Subscription
+from shared.messages import ActionChunk, ControlMode, RobotState, TwistCommand
+from shared.tools.buscheck import free_tcp_port
+from shared.topics import topic
+from tests.conftest import Processes, listener, wait_http
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+
+class Cell:
+    def __init__(self, bus: Bus, url: str) -> None:
+        self.bus = bus
+        self.url = url
+        self.state: Subscription[RobotState] = bus.subscribe(topic("robot.state"), depth=4)
+
+    async def http(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        async with httpx.AsyncClient(base_url=self.url, timeout=15) as client:
+            return await client.request(method, path, **kwargs)
+
+    async def latest(self) -> RobotState:
+        while self.state.get_nowait() is not None:
+            pass
+        return (await asyncio.wait_for(self.state.get(), 5)).message
+
+    async def stream_twist(self, linear: tuple[float, float, float], seconds: float) -> None:
+        pub = self.bus.publisher(topic("robot.twist"))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            pub.put(TwistCommand(header=pub.header(), linear_mps=linear, angular_radps=(0.0, 0.0, 0.0)))
+            await asyncio.sleep(1 / 30)
+        pub.close()
+
+
+@pytest.fixture
+async def cell(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[Cell]:
+    bus = Bus(listener(endpoint), cell=cell, service="tester")
+    await bus.open()
+    port = free_tcp_port()
+    proc, log = processes.start(
+        "-m", "shared.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
+        "--http-port", str(port), "--log-level", "INFO", name="robot",
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+    await asyncio.to_thread(wait_http, f"{url}/readyz", proc=proc, log=log, timeout_s=60)
+    await bus.wait_for_service("robot", timeout_s=10)
+    c = Cell(bus, url)
+    await asyncio.wait_for(c.state.get(), 10)
+    yield c
+    await bus.close()
+
+
+async def test_state_health_and_scenario(cell: Cell) -> None:
+    state = await cell.latest()
+    assert state.header.source == "robot" and state.mode in (ControlMode.IDLE, ControlMode.HOLD)
+    assert state.tcp_orientation_xyzw[3] >= 0
+    body = (await cell.http("GET", "/state")).json()
+    assert body["mode"] in ("idle", "hold") and len(body["joint_positions_rad"]) == 6
+    assert (await cell.http("GET", "/scenario")).json()["cubes"][0]["color"] == "green"
+    metrics = (await cell.http("GET", "/metrics")).text
+    assert "vlacell_robot_ticks_total" in metrics
+
+
+async def test_teleop_twist_moves_the_twin_and_the_watchdog_stops_it(cell: Cell) -> None:
+    start = await cell.latest()
+    await cell.stream_twist((0.05, 0.0, 0.0), 1.0)
+    moving = await cell.latest()
+    assert moving.mode is ControlMode.TWIST
+    assert moving.applied_linear_mps == pytest.approx((0.05, 0.0, 0.0), abs=1e-6)
+    moved = np.subtract(moving.tcp_position_m, start.tcp_position_m)
+    assert 0.03 < moved[0] < 0.06, moved
+    await asyncio.sleep(0.3)  # commands ceased: the deadman ramps to zero
+    stopped = await cell.latest()
+    assert stopped.applied_linear_mps == (0.0, 0.0, 0.0)
+    assert np.linalg.norm(stopped.tcp_linear_mps) < 0.005
+
+
+async def test_estop_latches_until_reset_over_http(cell: Cell) -> None:
+    assert (await cell.http("POST", "/estop", json={"reason": "test"})).status_code == 200
+    await cell.stream_twist((0.05, 0.0, 0.0), 0.4)
+    state = await cell.latest()
+    assert state.estop_latched and state.mode is ControlMode.ESTOP
+    assert state.applied_linear_mps == (0.0, 0.0, 0.0)
+    assert any("e-stop" in r for r in state.safety_reasons)
+    assert (await cell.http("GET", "/readyz")).status_code == 503
+    assert (await cell.http("POST", "/estop/reset")).status_code == 200
+    await cell.stream_twist((0.05, 0.0, 0.0), 0.4)
+    state = await cell.latest()
+    assert not state.estop_latched and state.applied_linear_mps[0] > 0
+
+
+async def test_policy_chunk_runs_and_the_executor_asks_for_more(cell: Cell) -> None:
+    requests = cell.bus.subscribe(topic("robot.chunk_request"))
+    pub = cell.bus.publisher(topic("policy.actions"))
+    await asyncio.sleep(0.3)
+    now = (await cell.latest()).header.stamp_ns
+    n = 30
+    stamps = now + np.arange(1, n + 1, dtype=np.int64) * 33_333_333
+    actions = np.tile(np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+    pub.put(ActionChunk(header=pub.header(), observation_stamp_ns=now, action_names=REFERENCE_ACTION_NAMES,
+                        target_stamps_ns=stamps, actions=actions))  # fmt: skip
+    await asyncio.sleep(0.4)
+    state = await cell.latest()
+    assert state.mode is ControlMode.CHUNK
+    assert state.applied_linear_mps[1] == pytest.approx(0.05, abs=1e-6)
+    request = (await asyncio.wait_for(requests.get(), 3)).message
+    assert request.remaining_steps <= n // 2 and request.last_chunk_stamp_ns == now
+
+
+async def test_twin_publishes_cameras_scene_and_task(cell: Cell) -> None:
+    frames = cell.bus.subscribe(topic("camera.device"), depth=8)
+    scene = cell.bus.subscribe(topic("sim.scene"))
+    task = cell.bus.subscribe(topic("sim.task"))
+    seen: dict[str, Any] = {}
+    deadline = time.monotonic() + 10
+    while len(seen) < 3 and time.monotonic() < deadline:
+        frame = (await asyncio.wait_for(frames.get(), 5)).message
+        seen[frame.camera] = frame
+    assert set(seen) == {"top", "side", "wrist"}
+    for frame in seen.values():
+        assert frame.pixels is not None and frame.pixels.shape == (256, 256, 3)
+        assert frame.pixels.std() > 1.0
+    objects = (await asyncio.wait_for(scene.get(), 5)).message.objects
+    assert {o.name for o in objects} == {"cube_green", "box"}
+    status = (await asyncio.wait_for(task.get(), 5)).message
+    assert status.grasped == {"green": False} and status.in_box == {"green": False}
+
+
+async def test_scenario_reset_and_validation(cell: Cell) -> None:
+    scenario = (await cell.http("GET", "/scenario")).json()
+    scenario["cubes"][0]["color"] = "orange"
+    response = await cell.http("POST", "/reset", json={"scenario": scenario})
+    assert response.status_code == 200, response.text
+    assert (await cell.http("GET", "/scenario")).json()["cubes"][0]["color"] == "orange"
+    scenario["cubes"][0]["position_m"] = [5.0, 5.0]
+    bad = await cell.http("POST", "/reset", json={"scenario": scenario})
+    assert bad.status_code == 422 and "table" in bad.text
+    assert (await cell.http("POST", "/estop", json={"reason": ""})).status_code == 422
+    drawn = await cell.http("POST", "/reset", json={"random": {"seed": 7, "n_cubes": 2}})
+    again = await cell.http("POST", "/reset", json={"random": {"seed": 7, "n_cubes": 2}})
+    assert drawn.status_code == 200 and drawn.json() == again.json(), "same seed, same scenario"
+    assert len(drawn.json()["scenario"]["cubes"]) == 2 and drawn.json()["scenario"]["seed"] == 7
+    wrong = await cell.http("POST", "/reset", json={"random": {"seed": 7, "cube_colors": ["purple"]}})
+    assert wrong.status_code == 422

@@ -1,0 +1,242 @@
+"""The twin's simulation: resets without warnings, twist tracking, a scripted pick-and-place, camera frames."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported (it picks its GL platform then)
+
+import math
+from collections.abc import Callable, Iterator
+
+import mujoco
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from services.robot.backends.base import BackendState
+from services.robot.twin.model import TwinModelConfig
+from services.robot.twin.scenario import Scenario
+from services.robot.twin.sim import TwinConfig, TwinError, TwinSim
+
+ZERO = np.zeros(3)
+
+
+@pytest.fixture(scope="module")
+def shared_sim() -> Iterator[TwinSim]:
+    """One twin for the tests that reset it first (building one costs ~50 ms, its renderers more)."""
+    sim = TwinSim(TwinConfig(stamp_epoch_ns=1_000_000_000))
+    yield sim
+    sim.close()
+
+
+@pytest.fixture
+def sim(shared_sim: TwinSim) -> TwinSim:
+    shared_sim.reset(Scenario.default())
+    return shared_sim
+
+
+def rotation(state: BackendState) -> np.ndarray:
+    x, y, z, w = state.tcp_orientation_xyzw
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.array([w, x, y, z]))
+    return mat.reshape(3, 3)
+
+
+def run(sim: TwinSim, seconds: float, linear: np.ndarray = ZERO, gripper: float | None = None) -> None:
+    for _ in range(round(seconds / sim.config.control_period_s)):
+        sim.step(linear, ZERO, gripper)
+
+
+class Scripted:
+    """Twist toward a target pose: P gains 2 /s on position and orientation, clamped to 0.1 m/s and 0.5 rad/s."""
+
+    def __init__(self, sim: TwinSim) -> None:
+        self.sim = sim
+        self.down = rotation(sim.state())
+
+    def go(
+        self,
+        position: tuple[float, float, float],
+        yaw_rad: float,
+        gripper: float,
+        on_step: Callable[[BackendState], None] | None = None,
+        max_s: float = 6.0,
+    ) -> None:
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        target = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ self.down
+        start = self.sim.time_s
+        while self.sim.time_s - start < max_s:
+            state = self.sim.state()
+            error = np.asarray(position) - state.tcp_position_m
+            quat, rotvec = np.zeros(4), np.zeros(3)
+            mujoco.mju_mat2Quat(quat, (target @ rotation(state).T).ravel())
+            mujoco.mju_quat2Vel(rotvec, quat, 1.0)
+            if np.linalg.norm(error) < 0.002 and np.linalg.norm(rotvec) < 0.01:
+                return
+            linear, angular = 2.0 * error, 2.0 * rotvec
+            linear *= min(1.0, 0.1 / max(float(np.linalg.norm(linear)), 1e-9))
+            angular *= min(1.0, 0.5 / max(float(np.linalg.norm(angular)), 1e-9))
+            self.sim.step(linear, angular, gripper)
+            if on_step is not None:
+                on_step(state)
+        pytest.fail(f"did not reach {position} within {max_s} s (at {self.sim.state().tcp_position_m})")
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        Scenario.default(),
+        Scenario.random(0, n_cubes=5),
+        Scenario.random(1, n_cubes=3, box_shape="round"),
+        Scenario.random(2, n_cubes=2, box_shape="cardboard"),
+    ],
+    ids=["default", "random-5", "random-round", "random-cardboard"],
+)
+def test_scenarios_run_one_second_without_mujoco_warnings(shared_sim: TwinSim, scenario: Scenario) -> None:
+    shared_sim.reset(scenario)
+    run(shared_sim, 1.0)
+    assert shared_sim.warnings() == {}
+    assert shared_sim.time_s == pytest.approx(1.0)
+    poses = shared_sim.object_poses()
+    assert set(poses) == {f"cube_{c.color}" for c in scenario.cubes} | {"box"}
+    for cube in scenario.cubes:  # the cubes lie still where the scenario put them
+        position, _ = poses[f"cube_{cube.color}"]
+        np.testing.assert_allclose(position, (*cube.position_m, 0.02), atol=5e-4)
+    np.testing.assert_allclose(poses["box"][0], (*scenario.box.position_m, 0.0))
+
+
+def test_reset_state(sim: TwinSim) -> None:
+    state = sim.state()
+    np.testing.assert_allclose(state.joint_positions_rad, Scenario.default().start_joints_rad, atol=1e-3)
+    np.testing.assert_allclose(state.tcp_position_m, (0.55, 0.0, 0.35), atol=1e-3)
+    np.testing.assert_allclose(rotation(state)[:, 2], (0.0, 0.0, -1.0), atol=1e-3)  # pointing down
+    assert np.linalg.norm(state.tcp_orientation_xyzw) == pytest.approx(1.0)
+    assert state.tcp_orientation_xyzw[3] >= 0.0
+    assert state.jacobian.shape == (6, 6)
+    assert state.gripper_position_m == pytest.approx(0.025, abs=1e-4)
+    assert state.stamp_ns == 1_000_000_000
+    assert not state.protective_stop
+    run(sim, 0.08)
+    assert sim.state().stamp_ns == 1_000_000_000 + 80_000_000
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2], ids=["x", "y", "z"])
+def test_a_twist_moves_the_tcp_at_the_commanded_velocity(sim: TwinSim, axis: int) -> None:
+    linear = np.zeros(3)
+    linear[axis] = 0.05
+    run(sim, 0.3, linear)  # ramp: the servos settle in ~0.1 s
+    p0, t0, r0 = sim.state().tcp_position_m, sim.time_s, rotation(sim.state())
+    run(sim, 0.5, linear)
+    velocity = (sim.state().tcp_position_m - p0) / (sim.time_s - t0)
+    assert velocity[axis] == pytest.approx(0.05, rel=0.05)
+    assert np.linalg.norm(np.delete(velocity, axis)) < 0.0025
+    np.testing.assert_allclose(rotation(sim.state()), r0, atol=0.01)  # the orientation holds
+    np.testing.assert_allclose(sim.state().tcp_linear_mps, linear, atol=0.0025)  # measured site velocity
+
+
+def test_an_angular_twist_turns_the_tcp_at_the_commanded_rate(sim: TwinSim) -> None:
+    for _ in range(round(0.3 / 0.008)):
+        sim.step(ZERO, (0.0, 0.0, 0.2), None)
+    r0, t0 = rotation(sim.state()), sim.time_s
+    for _ in range(round(0.5 / 0.008)):
+        sim.step(ZERO, (0.0, 0.0, 0.2), None)
+    turn = rotation(sim.state()) @ r0.T
+    assert math.atan2(turn[1, 0], turn[0, 0]) / (sim.time_s - t0) == pytest.approx(0.2, rel=0.05)
+
+
+def test_hold_stops_the_arm(sim: TwinSim) -> None:
+    run(sim, 0.3, np.array([0.1, 0.0, 0.0]))
+    sim.hold()
+    run(sim, 0.2)
+    before = sim.state().tcp_position_m
+    run(sim, 0.2)
+    assert np.linalg.norm(sim.state().tcp_position_m - before) < 1e-4
+    assert np.linalg.norm(sim.state().tcp_linear_mps) < 1e-3
+
+
+def test_the_gripper_moves_at_the_configured_speed(sim: TwinSim) -> None:
+    run(sim, 0.1, gripper=0.0)  # 0.1 m/s for 0.1 s: 10 mm of the 25
+    assert sim.state().gripper_position_m == pytest.approx(0.015, abs=0.0025)  # fingers lag ~2 mm
+    run(sim, 0.3, gripper=0.0)
+    assert sim.state().gripper_position_m < 0.0005
+    run(sim, 0.4, gripper=0.5)  # clipped to fully open
+    assert sim.state().gripper_position_m == pytest.approx(0.025, abs=0.0005)
+
+
+def test_a_scripted_pick_and_place(sim: TwinSim) -> None:
+    ctl = Scripted(sim)
+    cube = sim.scenario.cube("green")
+    (cx, cy), (bx, by) = cube.position_m, sim.scenario.box.position_m
+    ctl.go((cx, cy, 0.15), 0.0, 0.025)
+    ctl.go((cx, cy, 0.02), 0.0, 0.025)  # TCP at the cube's centre, fingertips 5 mm above the table
+    assert sim.task_status("green") == (False, False)
+    run(sim, 0.5, gripper=0.0)
+    assert 0.018 < sim.state().gripper_position_m < 0.021  # stopped by the 4 cm cube
+    ctl.go((cx, cy, 0.05), 0.0, 0.0)
+    assert sim.task_status("green") == (True, False)
+
+    path = [0.0]
+    last = [sim.state().tcp_position_m]
+
+    def still_gripped(state: BackendState) -> None:
+        path[0] += float(np.linalg.norm(state.tcp_position_m - last[0]))
+        last[0] = state.tcp_position_m
+        grasped, _ = sim.task_status("green")
+        height = sim.object_poses()["cube_green"][0][2]
+        assert grasped and height > 0.025, f"dropped the cube after {path[0]:.3f} m"
+
+    ctl.go((cx, cy, 0.20), 0.0, 0.0, still_gripped)
+    ctl.go((bx, by, 0.20), 0.0, 0.0, still_gripped)
+    ctl.go((bx, by, 0.12), 0.0, 0.0, still_gripped)
+    assert path[0] >= 0.5
+    run(sim, 1.0, gripper=0.025)
+    assert sim.task_status("green") == (False, True)
+    ctl.go((bx, by, 0.25), 0.0, 0.025)
+    assert sim.task_status("green") == (False, True)
+    assert sim.warnings() == {}
+
+
+def test_cameras_give_frames_of_the_configured_size_that_change_when_the_arm_moves() -> None:
+    sizes = {"top": (160, 120), "side": (128, 96), "wrist": (96, 96)}
+    sim = TwinSim(TwinConfig(model=TwinModelConfig(camera_sizes=sizes)))
+    try:
+        sim.reset(Scenario.default())
+        before = {name: sim.render(name) for name in sizes}  # type: ignore[arg-type]
+        run(sim, 0.5, np.array([0.0, 0.1, -0.1]))
+        for name, (width, height) in sizes.items():
+            frame = sim.render(name)  # type: ignore[arg-type]
+            assert frame.shape == (height, width, 3) and frame.dtype == np.uint8
+            assert frame.reshape(-1, 3).std(axis=0).max() > 10.0  # not a constant colour
+            diff = np.abs(frame.astype(np.int16) - before[name].astype(np.int16))
+            assert diff.mean() > 0.5, f"{name} did not change"
+        assert len(sim._renderers) == 3  # one renderer per frame size, reused
+        sim.render("top")
+        assert len(sim._renderers) == 3
+    finally:
+        sim.close()
+
+
+def test_misuse_is_refused_clearly(shared_sim: TwinSim) -> None:
+    with pytest.raises(TwinError, match="reset"):
+        TwinSim().step(ZERO, ZERO)
+    shared_sim.reset(Scenario.default())
+    with pytest.raises(ValueError, match="finite"):
+        shared_sim.step((math.nan, 0.0, 0.0), ZERO)
+    with pytest.raises(ValueError, match="unknown camera"):
+        shared_sim.render("front")  # type: ignore[arg-type]
+    with pytest.raises(KeyError, match="no blue cube"):
+        shared_sim.task_status("blue")
+    with pytest.raises(ValidationError, match="whole multiple"):
+        TwinConfig(control_period_s=0.005)
+
+
+def test_resets_are_deterministic(shared_sim: TwinSim) -> None:
+    scenario = Scenario.random(11, n_cubes=3)
+    runs = []
+    for _ in range(2):
+        shared_sim.reset(scenario)
+        run(shared_sim, 0.4, np.array([0.05, -0.05, -0.05]), gripper=0.01)
+        runs.append(shared_sim.state())
+    np.testing.assert_array_equal(runs[0].joint_positions_rad, runs[1].joint_positions_rad)
+    assert runs[0].stamp_ns == runs[1].stamp_ns
