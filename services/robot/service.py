@@ -79,7 +79,7 @@ class RobotService(Service):
         self.latest: RobotState | None = None
         self._pubs: dict[str, Publisher[Any]] = {}
         self._camera_pubs: dict[str, Publisher[CameraFrame]] = {}
-        self._next_camera_ns = 0
+        self._next_camera_ns: dict[str, int] = {}
         self._next_scene_ns = 0
         self._last_request_ns = 0
         self._last_chunk_seen = 0
@@ -101,6 +101,10 @@ class RobotService(Service):
         if self.sim is not None:
             self._pubs["scene"] = bus.publisher(topic("sim.scene"))
             self._pubs["task"] = bus.publisher(topic("sim.task"))
+            unknown = set(self.settings.camera_rates_hz) - set(self.sim.camera_names)
+            if unknown:
+                raise ValueError(f"camera_rates_hz names unknown cameras {sorted(unknown)} "
+                                 f"(the twin has {', '.join(self.sim.camera_names)})")  # fmt: skip
             if self.settings.publish_cameras:
                 self._camera_pubs = {
                     name: bus.publisher(topic("camera.device"), camera=name) for name in self.sim.camera_names
@@ -217,9 +221,10 @@ class RobotService(Service):
         sim = self.sim
         if sim is None:
             return
-        if self._camera_pubs and now >= self._next_camera_ns:
-            self._next_camera_ns = now + int(1e9 / self.settings.camera_rate_hz)
-            for name, cam_pub in self._camera_pubs.items():
+        for name, cam_pub in self._camera_pubs.items():
+            if now >= self._next_camera_ns.get(name, 0):
+                rate = self.settings.camera_rates_hz.get(name, self.settings.camera_rate_hz)
+                self._next_camera_ns[name] = now + int(1e9 / rate)
                 pixels = sim.render(name)
                 height, width = pixels.shape[:2]
                 cam_pub.put(CameraFrame(header=cam_pub.header(stamp_ns=now, frame_id=name), camera=name,

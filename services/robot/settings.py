@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BeforeValidator, Field
+from pydantic import BeforeValidator, Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.robot.backends.base import BackendConfig, parse_backend_config
@@ -35,8 +35,19 @@ class RobotSettings(ServiceSettings):
     chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
     camera_rate_hz: float = Field(default=30.0, gt=0.0, le=120.0, description="twin camera device streams")
+    camera_rates_hz: dict[str, float] = Field(
+        default_factory=dict, description='per-camera override of camera_rate_hz, e.g. {"wrist": 15}'
+    )
     publish_cameras: bool = True
     scene_rate_hz: float = Field(default=10.0, gt=0.0, description="twin ground truth and task signals")
     tick_stale_periods: int = Field(
         default=25, gt=0, description="/readyz fails after this many missed ticks"
     )
+
+    @field_validator("camera_rates_hz")
+    @classmethod
+    def _check_rates(cls, value: dict[str, float]) -> dict[str, float]:
+        bad = {name: rate for name, rate in value.items() if not 0.0 < rate <= 120.0}
+        if bad:
+            raise ValueError(f"camera rates must be in (0, 120] Hz, got {bad}")
+        return value

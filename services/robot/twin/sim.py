@@ -47,6 +47,10 @@ _HALF = CUBE_SIZE_M / 2
 log = logging.getLogger(__name__)
 
 
+#: fraction of the kv / kp velocity feed-forward per arm joint (shoulder pan, lift, elbow, wrists 1-3)
+SERVO_LEAD_FRACTION = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
+
 class TwinError(BackendError):
     """The twin cannot do what was asked (no OpenGL context, a diverged simulation, an unknown object)."""
 
@@ -137,6 +141,11 @@ class TwinSim:
         self._fadr = np.array([m.jnt_qposadr[j.id] for j in fingers])
         self._fact = np.array([m.actuator(name).id for name in tm.FINGER_ACTUATORS])
         self._tcp = m.site(tm.TCP_SITE).id
+        # seconds of lead per rad/s: kv / kp of each arm servo (force = kp (ctrl - q) - kv qd), on the three
+        # heavy joints only: the light wrist servos ring with it (measured), so they keep their ~0.1 s lag
+        self._servo_lead_s = (
+            -m.actuator_biasprm[self._act, 2] / m.actuator_gainprm[self._act, 0] * SERVO_LEAD_FRACTION
+        )
         self._pads = tuple(m.geom(name).id for name in tm.PADS)
         self._table = m.geom("table").id
         self._cube_body = {c: m.body(f"cube_{c}").id for c in CUBE_COLORS}
@@ -239,8 +248,12 @@ class TwinSim:
         q = d.qpos[self._qadr]
         lead = self.config.max_lead_rad
         target = np.clip(self._q_target + qd * dt, q - lead, q + lead)
-        self._q_target = np.clip(target, self._qrange[:, 0], self._qrange[:, 1])
-        d.ctrl[self._act] = self._q_target
+        target = np.clip(target, self._qrange[:, 0], self._qrange[:, 1])
+        # Velocity feed-forward: a position servo with damping kv lags a moving target by (kv / kp) * qd; adding
+        # that lead makes the joints track without lag, so a commanded stop is a stop (not a 0.1 s coast).
+        qd_target = (target - self._q_target) / dt
+        self._q_target = target
+        d.ctrl[self._act] = target + self._servo_lead_s * qd_target
         if gripper_position_m is not None:
             if not math.isfinite(gripper_position_m):
                 raise ValueError(f"gripper_position_m must be finite, got {gripper_position_m}")

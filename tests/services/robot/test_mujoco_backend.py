@@ -35,7 +35,7 @@ def test_the_interface_moves_the_twin() -> None:
         moved = backend.read_state()
         assert moved.stamp_ns == 5_000 + 100 * 8_000_000
         displacement = moved.tcp_position_m - start.tcp_position_m
-        assert 0.035 < displacement[1] < 0.040  # 0.8 s at 0.05 m/s, less the servos' ~0.1 s lag
+        assert 0.038 < displacement[1] < 0.0415  # 0.8 s at 0.05 m/s (velocity feed-forward: no servo lag)
         assert abs(displacement[0]) < 0.002 and abs(displacement[2]) < 0.002
         assert moved.gripper_position_m < 0.001
         backend.hold()
