@@ -4,5 +4,5 @@
 # checked byte for byte, with round-trip times printed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev robot
+scripts/setup.sh dev robot camera
 exec .venv/bin/vlacell bus-check "$@"

@@ -4,14 +4,13 @@ A backend is the boundary to motion hardware: the MuJoCo twin or a real UR contr
 state and applies *already safety-checked* commands; it never decides limits itself. Every backend is driven
 from one thread (the robot service's control loop): none of these methods is thread-safe unless stated.
 
-Registry: each backend has a config class registered under a name with :func:`register_backend`
-(``mujoco``, ``ur_rtde``); :func:`make_backend` builds a backend from its config and raises
-:class:`UnknownBackendError` for a name nobody registered.
+Registry (:class:`shared.registry.Registry`): each backend has a config class registered under a name with
+:func:`register_backend` (``mujoco``, ``ur_rtde``); :func:`make_backend` builds a backend from its config and
+raises :class:`UnknownBackendError` for a name nobody registered.
 """
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,15 +19,13 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from shared.registry import Registry, UnknownNameError
+
 Vector = np.ndarray[Any, np.dtype[np.float64]]
 
 
 class BackendError(RuntimeError):
     """The backend cannot do what was asked (connection lost, controller refused, model invalid)."""
-
-
-class UnknownBackendError(ValueError):
-    """No backend is registered under the requested name."""
 
 
 @dataclass(frozen=True)
@@ -97,52 +94,28 @@ class BackendConfig(BaseModel):
     type: str
 
 
-_BACKENDS: dict[str, tuple[type[BackendConfig], Callable[[Any], RobotBackend]]] = {}
+class UnknownBackendError(UnknownNameError):
+    """No backend is registered under the requested name."""
+
 
 #: built-in backends, imported on first use so that a real cell never imports MuJoCo (and vice versa)
-BUILTIN_BACKENDS: dict[str, str] = {
-    "mujoco": "services.robot.backends.mujoco",
-    "ur_rtde": "services.robot.backends.ur_rtde",
-}
+BACKENDS: Registry[BackendConfig, Callable[[Any], RobotBackend]] = Registry(
+    "robot backend",
+    {"mujoco": "services.robot.backends.mujoco", "ur_rtde": "services.robot.backends.ur_rtde"},
+    UnknownBackendError,
+)
 
 
 def register_backend[C: type[BackendConfig]](
     name: str, factory: Callable[[Any], RobotBackend]
 ) -> Callable[[C], C]:
-    """Class decorator for a backend config: ``@register_backend("mujoco", MujocoBackend)``.
-
-    Raises ``ValueError`` if ``name`` is already registered to another config class.
-    """
-
-    def decorate(cls: C) -> C:
-        existing = _BACKENDS.get(name)
-        if existing is not None and existing[0] is not cls:
-            raise ValueError(f"backend {name!r} is already registered by {existing[0].__qualname__}")
-        _BACKENDS[name] = (cls, factory)
-        return cls
-
-    return decorate
+    """Class decorator for a backend config: ``@register_backend("mujoco", MujocoBackend)``."""
+    return BACKENDS.register(name, factory)
 
 
 def backend_names() -> list[str]:
     """The registered and built-in backend names."""
-    return sorted(set(_BACKENDS) | set(BUILTIN_BACKENDS))
-
-
-def config_class(name: str) -> type[BackendConfig]:
-    """The config class registered as ``name`` (importing a built-in backend on first use).
-
-    Raises :class:`UnknownBackendError` for an unknown name; ``ImportError`` if a built-in backend's optional
-    dependency (mujoco, ur_rtde) is not installed.
-    """
-    if name not in _BACKENDS and name in BUILTIN_BACKENDS:
-        importlib.import_module(BUILTIN_BACKENDS[name])
-    try:
-        return _BACKENDS[name][0]
-    except KeyError:
-        raise UnknownBackendError(
-            f"unknown robot backend {name!r} (known: {', '.join(backend_names())})"
-        ) from None
+    return BACKENDS.names()
 
 
 def parse_backend_config(value: Any) -> BackendConfig:
@@ -150,16 +123,9 @@ def parse_backend_config(value: Any) -> BackendConfig:
 
     Raises :class:`UnknownBackendError` or pydantic's ``ValidationError``.
     """
-    if isinstance(value, BackendConfig):
-        return value
-    if not isinstance(value, dict) or "type" not in value:
-        raise ValueError(f"a backend config is a mapping with a 'type' ({', '.join(backend_names())})")
-    return config_class(str(value["type"])).model_validate(value)
+    return BACKENDS.parse(value)
 
 
 def make_backend(config: BackendConfig) -> RobotBackend:
     """Build the backend that ``config`` describes. Raises :class:`UnknownBackendError`."""
-    cls = config_class(config.type)
-    if not isinstance(config, cls):
-        raise TypeError(f"backend {config.type!r} needs a {cls.__name__}, got {type(config).__name__}")
-    return _BACKENDS[config.type][1](config)
+    return BACKENDS.factory(config)(config)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from services.robot.backends.base import (
+    BACKENDS,
     BackendError,
     RobotBackend,
-    config_class,
     make_backend,
     parse_backend_config,
 )
@@ -52,7 +52,7 @@ def test_the_interface_moves_the_twin() -> None:
 
 
 def test_the_backend_is_registered_and_configurable_from_settings() -> None:
-    assert config_class("mujoco") is MujocoConfig
+    assert BACKENDS.entry("mujoco")[0] is MujocoConfig
     config = parse_backend_config(
         {"type": "mujoco", "control_period_s": 0.004, "model": {"timestep_s": 0.002}}
     )

@@ -1,0 +1,1 @@
+"""Camera sources behind one interface (registry names: ``zenoh``, ``opencv``, ``synthetic``)."""
