@@ -32,6 +32,9 @@ COMMANDS: dict[str, Command] = {
         "shared.tools.buscheck:main",
         "round-trip typed messages through Zenoh via an echo service; report latency",
     ),
+    "camera": Command(
+        "services.camera.main:main", "run the camera service (edge aggregation into synchronised frame sets)"
+    ),
     "echo": Command("shared.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
     "robot": Command(
         "services.robot.main:main", "run the robot service (MuJoCo twin or a real UR over RTDE)"

@@ -75,9 +75,8 @@ class Registry[C: BaseModel, F]:
 
     def factory(self, config: C) -> F:
         """The factory registered for ``config``'s type. Raises ``TypeError`` for a config of the wrong class."""
-        cls, factory = self.entry(str(config.type))  # type: ignore[attr-defined]
+        name = str(getattr(config, "type", ""))
+        cls, factory = self.entry(name)
         if not isinstance(config, cls):
-            raise TypeError(
-                f"{self.kind} {config.type!r} needs a {cls.__name__}, got {type(config).__name__}"
-            )  # type: ignore[attr-defined]
+            raise TypeError(f"{self.kind} {name!r} needs a {cls.__name__}, got {type(config).__name__}")
         return factory

@@ -81,7 +81,9 @@ async def test_teleop_twist_moves_the_twin_and_the_watchdog_stops_it(cell: Cell)
     assert moving.mode is ControlMode.TWIST
     assert moving.applied_linear_mps == pytest.approx((0.05, 0.0, 0.0), abs=1e-6)
     moved = np.subtract(moving.tcp_position_m, start.tcp_position_m)
-    assert 0.03 < moved[0] < 0.06, moved
+    # on the twin's clock (a loaded machine can run the simulation slower than wall time)
+    expected = 0.05 * (moving.header.stamp_ns - start.header.stamp_ns) / 1e9
+    assert 0.6 * expected < moved[0] < 1.1 * expected, (moved, expected)
     await asyncio.sleep(0.3)  # commands ceased: the deadman ramps to zero
     stopped = await cell.latest()
     assert stopped.applied_linear_mps == (0.0, 0.0, 0.0)
