@@ -19,6 +19,11 @@ by the class reference (a few tens of bytes).
 Latency is one way, publish-to-handler: the client writes ``time.monotonic_ns()`` into ``send_ns`` just
 before pickling; the server computes ``time.monotonic_ns() - send_ns`` right after unpickling.
 ``CLOCK_MONOTONIC`` is system-wide on Linux, so both processes share the same clock.
+
+:class:`GrpcBaseline` keeps one server process and one channel for several series in a row (paced or back to
+back, any payload), as ``benchmarks/bus.py`` uses it; ``run_grpc_baseline`` and ``run_grpc_throughput`` start
+their own. Back to back, each blocking ``SendObservations`` call is issued as soon as the previous returned:
+one observation in flight, which is how ``RobotClient`` sends.
 """
 
 from __future__ import annotations
@@ -76,10 +81,17 @@ class GrpcResult:
         latencies_ns: One-way publish-to-handler latency per measured message, in nanoseconds,
             in send order (warm-up messages excluded).
         payload_bytes: Size of the pickled observation of the first measured message, in bytes.
+        elapsed_ns: Client time from the start of the first measured send to the return of the last call.
     """
 
     latencies_ns: list[int] = field(default_factory=list)
     payload_bytes: int = 0
+    elapsed_ns: int = 0
+
+    @property
+    def rate_per_s(self) -> float:
+        """Measured messages per second of client time (the pace when paced; the call rate back to back)."""
+        return len(self.latencies_ns) / (self.elapsed_ns / 1e9) if self.elapsed_ns > 0 else 0.0
 
     @property
     def p50_us(self) -> float:
@@ -116,9 +128,19 @@ class _BenchServicer(services_pb2_grpc.AsyncInferenceServicer):  # type: ignore[
         with self._lock:
             return list(self.latencies_ns)
 
+    def take(self) -> list[int]:
+        """The latencies recorded since the last ``take`` (in handling order), in nanoseconds; clears them."""
+        with self._lock:
+            taken, self.latencies_ns = self.latencies_ns, []
+        return taken
 
-def _server_main(result_queue: MpQueue[Any], stop_event: MpEvent) -> None:
-    """Entry point of the server process: serve until ``stop_event``, then report latencies (ns)."""
+
+def _server_main(result_queue: MpQueue[Any], command_queue: MpQueue[Any], stop_event: MpEvent) -> None:
+    """Entry point of the server process: serve until ``stop_event``, then report the remaining latencies (ns).
+
+    ``"take"`` on ``command_queue`` answers ``("latencies", [...])`` with the latencies recorded since the
+    previous take (so one server can serve several measurement series); ``"stop"`` stops it.
+    """
     server: grpc.Server | None = None
     try:
         servicer = _BenchServicer(threading.Event())
@@ -131,10 +153,23 @@ def _server_main(result_queue: MpQueue[Any], stop_event: MpEvent) -> None:
             raise RuntimeError(f"could not bind {HOST}:0")
         server.start()
         result_queue.put(("port", port))
-        stop_event.wait(SERVER_MAX_LIFETIME_S)
+        deadline = time.monotonic() + SERVER_MAX_LIFETIME_S
+        parent = mp.parent_process()
+        # Poll, so the server also stops within a second if the parent process dies without telling it.
+        while not stop_event.is_set() and time.monotonic() < deadline:
+            if parent is not None and not parent.is_alive():
+                break
+            try:
+                command = command_queue.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if command == "take":
+                result_queue.put(("latencies", servicer.take()))
+            elif command == "stop":
+                break
         server.stop(grace=1.0).wait(5.0)
         server = None
-        result_queue.put(("result", servicer.snapshot()))
+        result_queue.put(("result", servicer.take()))
     except Exception:
         result_queue.put(("error", traceback.format_exc()))
         raise
@@ -169,10 +204,14 @@ class _ServerProcess:
     def __init__(self) -> None:
         ctx = mp.get_context("spawn")
         self._queue: MpQueue[Any] = ctx.Queue()
+        self._commands: MpQueue[Any] = ctx.Queue()
         self._stop = ctx.Event()
-        self._proc = ctx.Process(target=_server_main, args=(self._queue, self._stop), daemon=True)
+        self._proc = ctx.Process(
+            target=_server_main, args=(self._queue, self._commands, self._stop), daemon=True
+        )
         self.port = 0
         self.latencies_ns: list[int] = []
+        """After exit: the latencies recorded since the last :meth:`take` (all of them if none was taken)."""
 
     def __enter__(self) -> _ServerProcess:
         self._proc.start()
@@ -185,14 +224,21 @@ class _ServerProcess:
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         self._stop.set()
+        self._commands.put("stop")
         try:
             if exc_type is None:
                 self.latencies_ns = list(_get_message(self._queue, "result", self._proc))
             self._proc.join(QUEUE_TIMEOUT_S)
         finally:
             self._kill()
-            self._queue.close()
-            self._queue.join_thread()
+            for q in (self._queue, self._commands):
+                q.close()
+                q.join_thread()
+
+    def take(self) -> list[int]:
+        """The latencies (ns) the server recorded since the previous take, in handling order."""
+        self._commands.put("take")
+        return list(_get_message(self._queue, "latencies", self._proc))
 
     def _kill(self) -> None:
         if self._proc.is_alive():
@@ -236,10 +282,105 @@ def _open_channel(port: int) -> grpc.Channel:
     return channel
 
 
+class GrpcBaseline:
+    """One server process and one client channel, reused for several measurement series in a row.
+
+    Use as a context manager; :meth:`latency` and :meth:`throughput` may be called any number of times.
+    """
+
+    def __init__(self) -> None:
+        self._server = _ServerProcess()
+        self._channel: grpc.Channel | None = None
+        self._stub: services_pb2_grpc.AsyncInferenceStub | None = None
+        self._timestep = 0
+
+    def __enter__(self) -> GrpcBaseline:
+        self._server.__enter__()
+        try:
+            self._channel = _open_channel(self._server.port)
+            self._stub = services_pb2_grpc.AsyncInferenceStub(self._channel)
+        except BaseException as exc:
+            self._server.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        try:
+            if self._channel is not None:
+                self._channel.close()
+        finally:
+            self._server.__exit__(exc_type, exc, tb)
+
+    def _send(self, payload: dict[str, npt.NDArray[Any]]) -> int:
+        assert self._stub is not None, "use GrpcBaseline as a context manager"
+        size = _send(self._stub, _make_observation(payload, self._timestep))
+        self._timestep += 1
+        return size
+
+    def latency(
+        self,
+        payload: dict[str, npt.NDArray[Any]],
+        n_messages: int,
+        warmup: int = 20,
+        rate_hz: float | None = None,
+    ) -> GrpcResult:
+        """One series: ``warmup`` + ``n_messages`` observations, paced at ``rate_hz`` or back to back.
+
+        Back to back (``rate_hz`` None), each call is issued as soon as the previous blocking
+        ``SendObservations`` returned: one message in flight, as ``RobotClient`` sends them.
+        """
+        if n_messages <= 0 or warmup < 0:
+            raise ValueError("n_messages must be > 0 and warmup >= 0")
+        if rate_hz is not None and rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+        self._server.take()  # discard anything recorded before this series
+        period_ns = None if rate_hz is None else int(1e9 / rate_hz)
+        payload_bytes = 0
+        first_ns = 0
+        next_ns = time.monotonic_ns()
+        for i in range(warmup + n_messages):
+            if period_ns is not None:
+                delay_ns = next_ns - time.monotonic_ns()
+                if delay_ns > 0:
+                    time.sleep(delay_ns / 1e9)
+                next_ns += period_ns
+            if i == warmup:
+                first_ns = time.monotonic_ns()
+            size = self._send(payload)
+            if i == warmup:
+                payload_bytes = size
+        elapsed_ns = time.monotonic_ns() - first_ns
+        latencies = self._server.take()
+        if len(latencies) != warmup + n_messages:
+            raise RuntimeError(f"server handled {len(latencies)} messages, expected {warmup + n_messages}")
+        return GrpcResult(latencies_ns=latencies[warmup:], payload_bytes=payload_bytes, elapsed_ns=elapsed_ns)
+
+    def throughput(self, payload: dict[str, npt.NDArray[Any]], duration_s: float = 3.0) -> float:
+        """Messages per second handled by the server, blocking calls back to back for ``duration_s``."""
+        if duration_s <= 0:
+            raise ValueError("duration_s must be > 0")
+        warmup = 20
+        self._server.take()
+        for _ in range(warmup):
+            self._send(payload)
+        sent = 0
+        start_ns = time.monotonic_ns()
+        end_ns = start_ns + int(duration_s * 1e9)
+        now_ns = start_ns
+        while now_ns < end_ns:
+            self._send(payload)
+            sent += 1
+            now_ns = time.monotonic_ns()
+        handled = len(self._server.take()) - warmup
+        if handled != sent:
+            raise RuntimeError(f"server handled {handled} messages, client sent {sent}")
+        return sent / ((now_ns - start_ns) / 1e9)
+
+
 def run_grpc_baseline(
     payload: dict[str, npt.NDArray[Any]], n_messages: int, warmup: int = 20, rate_hz: float | None = None
 ) -> GrpcResult:
-    """Measure one-way publish-to-handler latency of LeRobot's gRPC observation transport.
+    """Measure one-way publish-to-handler latency of LeRobot's gRPC observation transport (own server).
 
     Args:
         payload: Observation dict of numpy arrays (sent as ``TimedObservation.observation``).
@@ -251,70 +392,21 @@ def run_grpc_baseline(
     Returns:
         ``GrpcResult`` with ``n_messages`` latencies in nanoseconds.
     """
-    if n_messages <= 0 or warmup < 0:
-        raise ValueError("n_messages must be > 0 and warmup >= 0")
-    if rate_hz is not None and rate_hz <= 0:
-        raise ValueError("rate_hz must be > 0")
-    period_ns = None if rate_hz is None else int(1e9 / rate_hz)
-    payload_bytes = 0
-    with _ServerProcess() as server:
-        channel = _open_channel(server.port)
-        try:
-            stub = services_pb2_grpc.AsyncInferenceStub(channel)
-            next_ns = time.monotonic_ns()
-            for i in range(warmup + n_messages):
-                if period_ns is not None:
-                    delay_ns = next_ns - time.monotonic_ns()
-                    if delay_ns > 0:
-                        time.sleep(delay_ns / 1e9)
-                    next_ns += period_ns
-                size = _send(stub, _make_observation(payload, i))
-                if i == warmup:
-                    payload_bytes = size
-        finally:
-            channel.close()
-    latencies = server.latencies_ns
-    if len(latencies) != warmup + n_messages:
-        raise RuntimeError(f"server handled {len(latencies)} messages, expected {warmup + n_messages}")
-    return GrpcResult(latencies_ns=latencies[warmup:], payload_bytes=payload_bytes)
+    with GrpcBaseline() as baseline:
+        return baseline.latency(payload, n_messages, warmup=warmup, rate_hz=rate_hz)
 
 
 def run_grpc_throughput(payload: dict[str, npt.NDArray[Any]], duration_s: float = 3.0) -> float:
-    """Measure throughput of LeRobot's gRPC observation transport, sending back-to-back.
+    """Measure throughput of LeRobot's gRPC observation transport, sending back-to-back (own server).
 
     Each observation is one blocking ``SendObservations`` call (as ``RobotClient`` does), issued as soon
     as the previous one returned, for ``duration_s`` seconds (after a short warm-up).
 
-    Args:
-        payload: Observation dict of numpy arrays.
-        duration_s: Measurement duration in seconds.
-
     Returns:
         Messages per second handled (received and unpickled) by the server.
     """
-    if duration_s <= 0:
-        raise ValueError("duration_s must be > 0")
-    warmup = 20
-    with _ServerProcess() as server:
-        channel = _open_channel(server.port)
-        try:
-            stub = services_pb2_grpc.AsyncInferenceStub(channel)
-            for i in range(warmup):
-                _send(stub, _make_observation(payload, i))
-            sent = 0
-            start_ns = time.monotonic_ns()
-            end_ns = start_ns + int(duration_s * 1e9)
-            now_ns = start_ns
-            while now_ns < end_ns:
-                _send(stub, _make_observation(payload, warmup + sent))
-                sent += 1
-                now_ns = time.monotonic_ns()
-        finally:
-            channel.close()
-    handled = len(server.latencies_ns) - warmup
-    if handled != sent:
-        raise RuntimeError(f"server handled {handled} messages, client sent {sent}")
-    return sent / ((now_ns - start_ns) / 1e9)
+    with GrpcBaseline() as baseline:
+        return baseline.throughput(payload, duration_s=duration_s)
 
 
 def tiny_payload() -> dict[str, npt.NDArray[Any]]:
