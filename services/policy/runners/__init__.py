@@ -1,0 +1,1 @@
+"""Policy runners behind one interface (registry names: ``lerobot``, ``scripted``)."""
