@@ -77,7 +77,7 @@ class PolicyRunner(ABC):
     def info(self) -> dict[str, Any]:
         """Policy type, input and output features, device, dtype, chunk size (JSON-ready)."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - an optional hook: most runners hold nothing to release
         """Release resources (default: nothing)."""
 
 
