@@ -96,7 +96,9 @@ RUNNERS: Registry[RunnerConfig, Callable[[Any], PolicyRunner]] = Registry(
 )
 
 
-def register_runner[C: type[RunnerConfig]](name: str, factory: Callable[[Any], PolicyRunner]) -> Callable[[C], C]:
+def register_runner[C: type[RunnerConfig]](
+    name: str, factory: Callable[[Any], PolicyRunner]
+) -> Callable[[C], C]:
     """Class decorator for a runner config: ``@register_runner("scripted", ScriptedRunner)``."""
     return RUNNERS.register(name, factory)
 

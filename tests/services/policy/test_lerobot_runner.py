@@ -1,0 +1,204 @@
+"""The ``lerobot`` runner on tiny random-weight SmolVLA and ACT checkpoints built offline."""
+
+from __future__ import annotations
+
+import os
+
+os.environ["HF_HUB_OFFLINE"] = "1"
+
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from lerobot.policies.utils import prepare_observation_for_inference  # type: ignore[import-untyped]
+
+from services.policy.features import STATE_SOURCES, FeatureMapping, FeatureMismatchError
+from services.policy.runners.base import PolicyInput, RunnerError, make_runner
+from services.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device
+from services.robot.compat import REFERENCE_ACTION_NAMES
+from tests.services.policy.tiny_models import (
+    CAMERA_KEYS,
+    TASK,
+    TINY_IMAGE_SHAPE,
+    TinyCheckpoint,
+    build_tiny_act,
+    build_tiny_smolvla,
+)
+
+CHUNK = 10
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """One intra-op thread: on a small shared CPU, oversubscribed OpenMP threads are 10-20x slower."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def smolvla(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
+    return build_tiny_smolvla(tmp_path_factory.mktemp("smolvla"), chunk_size=CHUNK)
+
+
+@pytest.fixture(scope="session")
+def act(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
+    return build_tiny_act(tmp_path_factory.mktemp("act"), chunk_size=CHUNK, fps=15)
+
+
+@pytest.fixture(params=["smolvla", "act"])
+def checkpoint(request: pytest.FixtureRequest) -> TinyCheckpoint:
+    return request.getfixturevalue(request.param)  # type: ignore[no-any-return]
+
+
+def observation(seed: int = 0, task: str = TASK) -> PolicyInput:
+    """Random uint8 HWC images at the checkpoint's size and a random state."""
+    rng = np.random.default_rng(seed)
+    _, height, width = TINY_IMAGE_SHAPE
+    images = {key: rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for key in CAMERA_KEYS}
+    return PolicyInput(images=images, state=rng.standard_normal(7).astype(np.float32), task=task, stamp_ns=1)
+
+
+def runner(checkpoint: TinyCheckpoint, **kwargs: Any) -> LeRobotRunner:
+    config = LeRobotConfig(policy_path=checkpoint.path, device="cpu", seed=kwargs.pop("seed", 7), **kwargs)
+    loaded = make_runner(config)
+    assert isinstance(loaded, LeRobotRunner)
+    loaded.load()
+    return loaded
+
+
+def in_memory_chunk(checkpoint: TinyCheckpoint, obs: PolicyInput, seed: int) -> np.ndarray[Any, Any]:
+    """The chunk of the policy object the checkpoint was saved from (LeRobot's own calls, no runner)."""
+    frame: dict[str, Any] = {**obs.images, "observation.state": obs.state.copy()}
+    checkpoint.policy.reset()
+    with torch.inference_mode():
+        batch = checkpoint.preprocessor(
+            prepare_observation_for_inference(frame, torch.device("cpu"), obs.task)
+        )
+        torch.manual_seed(seed)
+        chunk = checkpoint.postprocessor(checkpoint.policy.predict_action_chunk(batch))
+    return chunk.squeeze(0).numpy()  # type: ignore[no-any-return]
+
+
+def test_load_and_infer_a_whole_chunk(checkpoint: TinyCheckpoint) -> None:
+    policy = runner(checkpoint)
+    out = policy.infer(observation())
+    assert out.actions.shape == (CHUNK, 7) and out.actions.dtype == np.float32
+    assert np.all(np.isfinite(out.actions))
+    assert out.action_names == REFERENCE_ACTION_NAMES
+    expected_period = 1 / 15 if checkpoint.config.type == "act" else 1 / 30  # act: fps from train_config.json
+    assert out.step_period_s == pytest.approx(expected_period)
+
+
+def test_save_load_round_trip_is_bit_identical(checkpoint: TinyCheckpoint) -> None:
+    policy = runner(checkpoint, seed=11)
+    obs = observation(3)
+    first = policy.infer(obs).actions
+    np.testing.assert_array_equal(first, in_memory_chunk(checkpoint, obs, seed=11))
+    second = policy.infer(obs).actions  # call 1 runs under seed 12
+    np.testing.assert_array_equal(second, in_memory_chunk(checkpoint, obs, seed=12))
+    policy.reset()
+    np.testing.assert_array_equal(policy.infer(obs).actions, first)
+    if checkpoint.config.type == "smolvla":  # flow matching samples noise; ACT is deterministic at inference
+        assert not np.array_equal(first, second)
+
+
+def test_camera_key_mismatch_fails_at_load_naming_the_features(smolvla: TinyCheckpoint) -> None:
+    mapping = FeatureMapping(
+        cameras={"top": "observation.images.top", "side": CAMERA_KEYS[1], "wrist": CAMERA_KEYS[2]}
+    )
+    with pytest.raises(FeatureMismatchError) as info:
+        runner(smolvla, mapping=mapping)
+    assert "camera 'top' -> 'observation.images.top': the checkpoint has no such image feature" in str(
+        info.value
+    )
+    assert "image feature 'observation.images.camera1' of the checkpoint has no camera" in str(info.value)
+
+
+def test_state_dimension_mismatch_fails_at_load(act: TinyCheckpoint) -> None:
+    mapping = FeatureMapping(cameras=FeatureMapping.reference().cameras, state=STATE_SOURCES)
+    with pytest.raises(RunnerError, match=r"the mapping has 14 values, the checkpoint has shape \[7\]"):
+        runner(act, mapping=mapping)
+
+
+def test_not_a_policy_directory(tmp_path: Path) -> None:
+    with pytest.raises(RunnerError, match="is not a readable LeRobot pretrained policy directory"):
+        LeRobotRunner(LeRobotConfig(policy_path=tmp_path)).load()
+    with pytest.raises(RunnerError, match="not loaded"):
+        LeRobotRunner(LeRobotConfig(policy_path=tmp_path)).infer(observation())
+
+
+@pytest.mark.skipif(
+    torch.cuda.is_available() or torch.backends.mps.is_available(), reason="has an accelerator"
+)
+def test_device_auto_resolves_to_cpu_here() -> None:
+    assert resolve_device("auto") == "cpu"
+    with pytest.raises(RunnerError, match="'cuda' was requested but is not available"):
+        resolve_device("cuda")
+
+
+def test_info_reports_the_policy(act: TinyCheckpoint) -> None:
+    policy = LeRobotRunner(LeRobotConfig(policy_path=act.path, device="auto", seed=3, warmup=False))
+    assert policy.info()["loaded"] is False
+    policy.load()
+    policy.load()  # idempotent
+    for _ in range(2):
+        policy.infer(observation())
+    info = policy.info()
+    assert (
+        info["policy_type"] == "act"
+        and info["device"] == resolve_device("auto")
+        and info["dtype"] == "float32"
+    )
+    assert info["chunk_size"] == CHUNK and info["n_action_steps"] == CHUNK and info["seed"] == 3
+    assert info["input_features"]["observation.images.camera1"] == {
+        "type": "VISUAL",
+        "shape": list(TINY_IMAGE_SHAPE),
+    }
+    assert info["output_features"] == {"action": {"type": "ACTION", "shape": [7]}}
+    assert (
+        info["latency_ms"]["count"] == 2
+        and info["latency_ms"]["last_ms"] > 0
+        and info["latency_ms"]["ewma_ms"] > 0
+    )
+    assert info["warmup_ms"] is None and info["vlm_dtype"] is None and info["parameters"] > 0
+    policy.close()
+    assert policy.info()["loaded"] is False
+
+
+def test_bad_observations_are_rejected(act: TinyCheckpoint) -> None:
+    policy = runner(act, warmup=False)
+    good = observation()
+    missing = PolicyInput({k: v for k, v in good.images.items() if k != CAMERA_KEYS[2]}, good.state, TASK, 1)
+    with pytest.raises(RunnerError, match=r"image 'observation\.images\.camera3' is missing"):
+        policy.infer(missing)
+    as_float: Any = good.images[CAMERA_KEYS[0]] / 255.0
+    floats = PolicyInput({**good.images, CAMERA_KEYS[0]: as_float}, good.state, TASK, 1)
+    with pytest.raises(RunnerError, match="must be uint8"):
+        policy.infer(floats)
+    with pytest.raises(RunnerError, match="state must be 7 finite floats"):
+        policy.infer(PolicyInput(good.images, np.full(7, np.nan, dtype=np.float32), TASK, 1))
+
+
+def test_bfloat16_backbone_only(smolvla: TinyCheckpoint) -> None:
+    policy = runner(smolvla, vlm_dtype="bfloat16")
+    out = policy.infer(observation())
+    assert out.actions.dtype == np.float32 and np.all(np.isfinite(out.actions))
+    model = policy._policy.model
+    assert next(model.vlm_with_expert.vlm.parameters()).dtype == torch.bfloat16
+    assert next(model.vlm_with_expert.lm_expert.parameters()).dtype == torch.float32
+    assert policy.info()["vlm_dtype"] == "bfloat16"
+
+
+def test_vlm_path_replaces_the_checkpoints_vlm(tmp_path: Path) -> None:
+    moved = build_tiny_smolvla(tmp_path / "policy", chunk_size=4)
+    shutil.move(tmp_path / "policy" / "vlm", tmp_path / "elsewhere")  # the path in config.json is now gone
+    with pytest.raises(RunnerError):
+        runner(moved, warmup=False)
+    policy = runner(moved, vlm_path=tmp_path / "elsewhere")
+    assert policy.infer(observation()).actions.shape == (4, 7)
