@@ -36,6 +36,10 @@ COMMANDS: dict[str, Command] = {
         "services.camera.main:main", "run the camera service (edge aggregation into synchronised frame sets)"
     ),
     "echo": Command("shared.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
+    "policy": Command(
+        "services.policy.main:main",
+        "run the policy service (LeRobot checkpoint or scripted expert) producing action chunks",
+    ),
     "robot": Command(
         "services.robot.main:main", "run the robot service (MuJoCo twin or a real UR over RTDE)"
     ),

@@ -1,0 +1,231 @@
+"""The policy service in-process with real Zenoh on loopback: a tiny SmolVLA checkpoint as its runner."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import torch
+
+from services.policy.service import PolicyService
+from services.policy.settings import PolicySettings
+from services.robot.compat import REFERENCE_ACTION_NAMES
+from shared.bus import Bus, Publisher, Subscription
+from shared.http import create_app
+from shared.messages import (
+    ActionChunk,
+    CameraFrame,
+    ChunkRequest,
+    ControlMode,
+    EpisodeEvent,
+    EpisodeEventKind,
+    FrameSet,
+    ObjectPose,
+    Observation,
+    PixelFormat,
+    RobotState,
+    SceneState,
+)
+from shared.runtime import ServiceRuntime, running
+from shared.topics import topic
+from tests.conftest import connector, listener
+from tests.services.policy.tiny_models import TASK, TinyCheckpoint, build_tiny_smolvla
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+CHUNK = 10
+CAMERAS = ("top", "side", "wrist")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def smolvla(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
+    return build_tiny_smolvla(tmp_path_factory.mktemp("smolvla-service"), chunk_size=CHUNK)
+
+
+@dataclass
+class Harness:
+    """The test's side of the bus: publishes inputs, receives chunks and observations."""
+
+    bus: Bus
+    service: PolicyService
+    client: httpx.AsyncClient
+    pubs: dict[str, Publisher[ActionChunk]]
+    chunks: Subscription[ActionChunk]
+    observations: Subscription[Observation]
+
+    def inputs(self, *, frame_age_ms: float = 0.0, drop: str | None = None) -> int:
+        """Publish a frame set (``drop``: leave that camera out, incomplete) and a robot state; the set's stamp."""
+        now = time.time_ns()
+        stamp = now - int(frame_age_ms * 1e6)
+        frames = self.pubs["frames"]
+        rng = np.random.default_rng(stamp % 2**32)
+        cams = tuple(
+            CameraFrame(header=frames.header(stamp_ns=stamp, frame_id=name), camera=name, width_px=64, height_px=64,
+                        pixel_format=PixelFormat.RGB8, pixels=rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
+            for name in CAMERAS if name != drop
+        )  # fmt: skip
+        missing = {drop: "stale: last frame 412 ms old"} if drop else {}
+        frames.put(
+            FrameSet(header=frames.header(stamp_ns=stamp), frames=cams, complete=not missing, missing=missing)
+        )
+        state = self.pubs["state"]
+        state.put(RobotState(header=state.header(stamp_ns=now, frame_id="base"), joint_positions_rad=(0.0,) * 6,
+                             joint_velocities_radps=(0.0,) * 6, tcp_position_m=(0.4, 0.1, 0.3),
+                             tcp_orientation_xyzw=(0.0, 1.0, 0.0, 0.0), tcp_linear_mps=(0.0, 0.0, 0.0),
+                             tcp_angular_radps=(0.0, 0.0, 0.0), gripper_position_m=0.02, mode=ControlMode.HOLD,
+                             applied_linear_mps=(0.0, 0.0, 0.0), applied_angular_radps=(0.0, 0.0, 0.0)))  # fmt: skip
+        return stamp
+
+    async def settle(self) -> None:
+        """Until the service's latest-wins subscriptions hold what was just published."""
+        await asyncio.sleep(0.2)
+
+    def request(self) -> None:
+        pub = self.pubs["request"]
+        pub.put(ChunkRequest(header=pub.header(), remaining_steps=0, remaining_s=0.0, last_chunk_stamp_ns=0))
+
+    def episode(self, kind: EpisodeEventKind) -> None:
+        pub = self.pubs["episode"]
+        pub.put(EpisodeEvent(header=pub.header(), episode_id="ep1", kind=kind, task=TASK))
+
+    async def chunk(self, timeout_s: float = 60.0) -> ActionChunk:
+        return (await asyncio.wait_for(self.chunks.get(), timeout_s)).message
+
+    async def no_chunk(self, wait_s: float = 1.5) -> None:
+        await asyncio.sleep(wait_s)
+        assert self.chunks.get_nowait() is None
+
+
+@contextlib.asynccontextmanager
+async def make_harness(settings: PolicySettings, endpoint: str) -> AsyncIterator[Harness]:
+    service = PolicyService(settings)
+    runtime = ServiceRuntime(service, settings)
+    app = create_app(runtime)
+    bus = Bus(connector(endpoint), cell=settings.cell, service="tester")
+    async with running(runtime):
+        await bus.open()
+        try:
+            await bus.wait_for_service("policy", timeout_s=10)
+            pubs = {name: bus.publisher(topic(key)) for name, key in (
+                ("frames", "camera.frames"), ("state", "robot.state"), ("request", "robot.chunk_request"),
+                ("episode", "episode.events"), ("scene", "sim.scene"))}  # fmt: skip
+            chunks = bus.subscribe(topic("policy.actions"))
+            observations = bus.subscribe(topic("policy.observations"), depth=8)
+            await asyncio.sleep(0.3)  # declarations propagate both ways
+            transport = httpx.ASGITransport(app=app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://policy") as client:
+                yield Harness(bus, service, client, pubs, chunks, observations)
+        finally:
+            await bus.close()
+
+
+@pytest.fixture
+async def harness(endpoint: str, cell: str, smolvla: TinyCheckpoint) -> AsyncIterator[Harness]:
+    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, policy_path=smolvla.path)
+    async with make_harness(settings, endpoint) as h:
+        yield h
+
+
+def check_chunk(chunk: ActionChunk, stamp: int) -> None:
+    assert chunk.header.source == "policy"
+    assert chunk.observation_stamp_ns == stamp
+    assert chunk.actions.shape == (CHUNK, len(REFERENCE_ACTION_NAMES))
+    assert chunk.action_names == REFERENCE_ACTION_NAMES
+    steps = np.diff(np.concatenate([[stamp], chunk.target_stamps_ns]))
+    assert steps.min() > 0 and steps.max() - steps.min() <= 1  # one step period apart, from the stamp on
+
+
+async def test_chunks_follow_the_episode_and_bad_observations_are_rejected(harness: Harness) -> None:
+    harness.inputs()
+    await harness.settle()
+    harness.request()
+    await harness.no_chunk()  # no episode yet
+    assert harness.service.requests == 1 and harness.service.chunks_published == 0
+
+    stamp = harness.inputs()
+    await harness.settle()
+    harness.episode(EpisodeEventKind.STARTED)  # starting the episode asks for a chunk at once
+    check_chunk(await harness.chunk(), stamp)
+    observation = (await asyncio.wait_for(harness.observations.get(), 10)).message
+    assert observation.header.stamp_ns == stamp and observation.task == TASK
+    assert observation.state.shape == (7,) and len(observation.frames.frames) == 3
+
+    harness.inputs(frame_age_ms=1000)
+    await harness.settle()
+    harness.request()
+    await harness.no_chunk()
+    assert harness.service.rejections["stale"] == 1
+
+    harness.inputs(drop="wrist")
+    await harness.settle()
+    harness.request()
+    await harness.no_chunk()
+    assert harness.service.rejections["incomplete"] == 1
+
+    stamp = harness.inputs()
+    await harness.settle()
+    harness.request()
+    check_chunk(await harness.chunk(), stamp)  # the service kept going
+
+    metrics = (await harness.client.get("/metrics")).text
+    assert 'reason="stale"} 1' in metrics and 'reason="incomplete"} 1' in metrics
+    assert "vlacell_policy_chunks_total" in metrics
+    info = (await harness.client.get("/info")).json()
+    assert info["chunks_published"] == 2 and info["episode"]["task"] == TASK
+    assert info["last_rejection"].startswith("incomplete") and info["latency"]["inference"]["last_ms"] > 0
+    harness.inputs()
+    await asyncio.sleep(0.05)
+    ready = await harness.client.get("/readyz")
+    assert ready.status_code == 200, ready.text
+
+    harness.episode(EpisodeEventKind.STOPPED)
+    await asyncio.sleep(0.3)
+    harness.inputs()
+    await harness.settle()
+    harness.request()
+    await harness.no_chunk()
+    assert harness.service.chunks_published == 2 and not harness.service.enabled
+
+
+def test_policy_path_selects_a_lerobot_runner_with_the_mapping(tmp_path: Path) -> None:
+    settings = PolicySettings(policy_path=tmp_path)
+    assert settings.runner.type == "lerobot" and not settings.uses_scene
+    assert settings.runner_mapping().cameras["top"] == "observation.images.camera1"
+    assert PolicySettings().runner.type == "scripted" and PolicySettings().uses_scene
+
+
+async def test_the_scripted_expert_needs_the_scene(endpoint: str, cell: str) -> None:
+    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, retry_interval_ms=100)
+    async with make_harness(settings, endpoint) as harness:
+        first = harness.inputs()
+        await harness.settle()
+        harness.episode(EpisodeEventKind.STARTED)
+        await harness.no_chunk(0.6)  # retried, but no scene yet
+        assert harness.service.rejections["no_scene"] >= 1
+        scene = harness.pubs["scene"]
+        identity = (0.0, 0.0, 0.0, 1.0)
+        scene.put(SceneState(header=scene.header(), objects=(
+            ObjectPose(name="cube_green", kind="cube", color="green", position_m=(0.5, 0.2, 0.02),
+                       orientation_xyzw=identity),
+            ObjectPose(name="box", kind="box", color="blue", shape="square", position_m=(0.62, 0.38, 0.0),
+                       orientation_xyzw=identity))))  # fmt: skip
+        stamp = harness.inputs()
+        chunk = await harness.chunk(10)  # the retry picks it up without a request
+        assert chunk.observation_stamp_ns in (first, stamp)  # whichever frame set was newest
+        assert chunk.actions.shape == (15, len(REFERENCE_ACTION_NAMES))
+        assert chunk.action_names == REFERENCE_ACTION_NAMES
