@@ -67,6 +67,11 @@ class Processes:
         self._procs.append(proc)
         return proc, log
 
+    @property
+    def started(self) -> list[subprocess.Popen[bytes]]:
+        """Every process started so far, in start order."""
+        return list(self._procs)
+
     def close(self) -> None:
         for proc in self._procs:
             if proc.poll() is None:
