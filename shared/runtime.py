@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import inspect
 import logging
 import signal
-from collections.abc import AsyncIterator, Coroutine
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
@@ -24,6 +25,7 @@ from fastapi import APIRouter, FastAPI
 from shared.bus import Bus, Subscription
 from shared.clock import SYSTEM_CLOCK, Clock
 from shared.logs import configure_logging
+from shared.messages import Message
 from shared.metrics import Metric
 from shared.settings import ServiceSettings
 
@@ -149,6 +151,20 @@ class ServiceRuntime:
         self._tasks.add(task)
         task.add_done_callback(self._task_done)
         return task
+
+    def consume[M: Message](
+        self, sub: Subscription[M], handler: Callable[[M], Awaitable[None] | None], name: str
+    ) -> asyncio.Task[Any]:
+        """Spawn a task that hands every message of ``sub`` to ``handler`` (plain or async) until the
+        subscription closes. A handler that raises crashes the task (logged, service unready)."""
+
+        async def run() -> None:
+            async for received in sub:
+                result = handler(received.message)
+                if inspect.isawaitable(result):
+                    await result
+
+        return self.spawn(run(), name)
 
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         self._tasks.discard(task)

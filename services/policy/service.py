@@ -22,7 +22,6 @@ from fastapi import APIRouter
 
 from services.policy.runners.base import PolicyInput, PolicyOutput, PolicyRunner, RunnerError, make_runner
 from services.policy.settings import PolicySettings
-from shared.bridge import QueueClosed
 from shared.bus import Publisher, Subscription
 from shared.logs import RateLimitedLog
 from shared.messages import (
@@ -105,12 +104,8 @@ class PolicyService(Service):
         }
         for name in ("camera.frames", "robot.state", "sim.scene"):
             self._subs[name] = bus.subscribe(topic(name))
-        runtime.spawn(
-            self._consume(bus.subscribe(topic("episode.events")), self._on_episode), "episode-events"
-        )
-        runtime.spawn(
-            self._consume(bus.subscribe(topic("robot.chunk_request")), self._on_request), "requests"
-        )
+        runtime.consume(bus.subscribe(topic("episode.events")), self._on_episode, "episode-events")
+        runtime.consume(bus.subscribe(topic("robot.chunk_request")), self._on_request, "requests")
         runtime.spawn(self._work(), "inference")
         runtime.spawn(self._retry(), "retry")
         if self.enabled:
@@ -120,14 +115,6 @@ class PolicyService(Service):
         self.enabled = False
         async with self._runner_lock:
             await asyncio.to_thread(self.runner.close)
-
-    async def _consume(self, sub: Subscription[Any], handler: Any) -> None:
-        while True:
-            try:
-                message = await sub.next_message()
-            except QueueClosed:
-                return
-            await handler(message)
 
     async def _on_episode(self, event: EpisodeEvent) -> None:
         self.generation += 1

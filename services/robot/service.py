@@ -20,8 +20,7 @@ from services.robot.backends.base import RobotBackend, make_backend
 from services.robot.control import ControlLoop, Tick
 from services.robot.executor import ActionExecutor
 from services.robot.settings import RobotSettings
-from shared.bridge import QueueClosed
-from shared.bus import Publisher, Subscription
+from shared.bus import Publisher
 from shared.messages import (
     ActionChunk,
     CameraFrame,
@@ -126,21 +125,13 @@ class RobotService(Service):
             ("robot.gripper", self._on_gripper),
             ("policy.actions", self._on_chunk),
         ):
-            runtime.spawn(self._consume(runtime.bus.subscribe(topic(name)), handler), f"consume-{name}")
+            runtime.consume(runtime.bus.subscribe(topic(name)), handler, f"consume-{name}")
 
     async def stop(self) -> None:
         if self.loop is not None:
             await asyncio.to_thread(self.loop.stop)  # the control thread closes the backend as it exits
         else:
             await asyncio.to_thread(self.backend.close)
-
-    async def _consume(self, sub: Subscription[Any], handler: Any) -> None:
-        while True:
-            try:
-                message = await sub.next_message()
-            except QueueClosed:
-                return
-            handler(message)
 
     # -- commands (event loop) -------------------------------------------------------------------------
 

@@ -7,7 +7,6 @@ import os
 os.environ["HF_HUB_OFFLINE"] = "1"
 
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,35 +19,18 @@ from services.policy.features import STATE_SOURCES, FeatureMapping, FeatureMisma
 from services.policy.runners.base import PolicyInput, RunnerError, make_runner
 from services.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device
 from services.robot.compat import REFERENCE_ACTION_NAMES
+from tests.services.policy.conftest import CHUNK as TINY_CHUNK
 from tests.services.policy.tiny_models import (
     CAMERA_KEYS,
     TASK,
     TINY_IMAGE_SHAPE,
     TinyCheckpoint,
-    build_tiny_act,
     build_tiny_smolvla,
 )
 
-CHUNK = 10
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    """One intra-op thread: on a small shared CPU, oversubscribed OpenMP threads are 10-20x slower."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="session")
-def smolvla(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
-    return build_tiny_smolvla(tmp_path_factory.mktemp("smolvla"), chunk_size=CHUNK)
-
-
-@pytest.fixture(scope="session")
-def act(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
-    return build_tiny_act(tmp_path_factory.mktemp("act"), chunk_size=CHUNK, fps=15)
+CHUNK = TINY_CHUNK
 
 
 @pytest.fixture(params=["smolvla", "act"])

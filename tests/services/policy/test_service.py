@@ -5,14 +5,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
-import torch
 
 from services.policy.service import PolicyService
 from services.policy.settings import PolicySettings
@@ -36,25 +35,13 @@ from shared.messages import (
 from shared.runtime import ServiceRuntime, running
 from shared.topics import topic
 from tests.conftest import connector, listener
-from tests.services.policy.tiny_models import TASK, TinyCheckpoint, build_tiny_smolvla
+from tests.services.policy.conftest import CHUNK as TINY_CHUNK
+from tests.services.policy.tiny_models import TASK, TinyCheckpoint
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240), pytest.mark.usefixtures("one_torch_thread")]
 
-CHUNK = 10
+CHUNK = TINY_CHUNK
 CAMERAS = ("top", "side", "wrist")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="session")
-def smolvla(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
-    return build_tiny_smolvla(tmp_path_factory.mktemp("smolvla-service"), chunk_size=CHUNK)
 
 
 @dataclass
