@@ -11,8 +11,7 @@ from typing import Any
 
 from pydantic_settings import SettingsConfigDict
 
-from shared.bridge import QueueClosed
-from shared.bus import Publisher, Subscription
+from shared.bus import Publisher
 from shared.messages import Ping
 from shared.runtime import Service, ServiceRuntime, run_service
 from shared.settings import ServiceSettings, load_settings
@@ -33,32 +32,25 @@ class EchoService(Service):
     name = "echo"
 
     def __init__(self) -> None:
-        self._pings: Subscription[Ping] | None = None
         self._pongs: Publisher[Ping] | None = None
         self.echoed = 0
 
     async def start(self, runtime: ServiceRuntime) -> None:
-        self._pings = runtime.bus.subscribe(topic("diag.ping"))
         self._pongs = runtime.bus.publisher(topic("diag.pong"))
-        runtime.spawn(self._echo(), "echo")
+        runtime.consume(runtime.bus.subscribe(topic("diag.ping")), self._echo, "echo")
 
-    async def _echo(self) -> None:
-        assert self._pings is not None and self._pongs is not None
-        while True:
-            try:
-                ping = await self._pings.next_message()
-            except QueueClosed:
-                return
-            self._pongs.put(
-                Ping(
-                    header=self._pongs.header(stamp_ns=ping.header.stamp_ns),
-                    sent_monotonic_ns=ping.sent_monotonic_ns,
-                    payload=ping.payload,
-                    checksum=ping.checksum,
-                    echo_of_seq=ping.header.seq,
-                )
+    def _echo(self, ping: Ping) -> None:
+        assert self._pongs is not None
+        self._pongs.put(
+            Ping(
+                header=self._pongs.header(stamp_ns=ping.header.stamp_ns),
+                sent_monotonic_ns=ping.sent_monotonic_ns,
+                payload=ping.payload,
+                checksum=ping.checksum,
+                echo_of_seq=ping.header.seq,
             )
-            self.echoed += 1
+        )
+        self.echoed += 1
 
     def metrics(self) -> list[Any]:
         from shared.metrics import Metric
