@@ -116,7 +116,8 @@ def test_not_a_policy_directory(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(
-    torch.cuda.is_available() or torch.backends.mps.is_available(), reason="has an accelerator"
+    torch.cuda.is_available() or torch.backends.mps.is_available(),
+    reason="auto picks the accelerator on this machine; the CPU fallback shows only where there is none",
 )
 def test_device_auto_resolves_to_cpu_here() -> None:
     assert resolve_device("auto") == "cpu"
