@@ -308,15 +308,6 @@ class RawSubscription(_SubscriptionBase[RawSample]):
             self.counters.add(dropped=1)
 
 
-@dataclass(frozen=True)
-class PresenceEvent:
-    """A service instance appeared (``alive``) or vanished."""
-
-    service: str
-    instance: str
-    alive: bool
-
-
 class Bus:
     """One Zenoh session of one service in one cell. See the module docstring for threading."""
 
@@ -346,7 +337,6 @@ class Bus:
         self._presence_task: asyncio.Task[None] | None = None
         self._presence_sub: Any = None
         self._presence_queue: BridgeQueue[zenoh.Sample] | None = None
-        self._listeners: list[Callable[[PresenceEvent], None]] = []
 
     # -- lifecycle ------------------------------------------------------------------------------------
 
@@ -514,10 +504,6 @@ class Bus:
         """Service name -> instances currently holding a liveliness token in this cell (self included)."""
         return {service: set(instances) for service, instances in self._alive.items() if instances}
 
-    def on_presence(self, listener: Callable[[PresenceEvent], None]) -> None:
-        """Call ``listener`` on the loop thread for every appearance and disappearance."""
-        self._listeners.append(listener)
-
     async def wait_for_service(self, service: str, *, present: bool = True, timeout_s: float = 5.0) -> None:
         """Wait until ``service`` has (or, with ``present=False``, no longer has) an instance alive.
 
@@ -553,11 +539,5 @@ class Bus:
             log.info(
                 "service %s", "appeared" if alive else "vanished", extra={"peer": service, "id": instance}
             )
-            event = PresenceEvent(service, instance, alive)
-            for listener in self._listeners:
-                try:
-                    listener(event)
-                except Exception:
-                    log.exception("presence listener failed", extra={"peer": service})
             async with self._presence_changed:
                 self._presence_changed.notify_all()

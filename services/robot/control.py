@@ -117,7 +117,6 @@ class ControlLoop:
         self._gripper_target: float | None = None
         self._gripper_sent: float | None = None
         self._stop = threading.Event()
-        self.closed = threading.Event()
         self._thread: threading.Thread | None = None
         self.ticks = 0
         self.last_tick_monotonic_ns = 0
@@ -171,7 +170,6 @@ class ControlLoop:
             finally:
                 # The backend's resources can be thread-bound (the twin's OpenGL contexts): close it here.
                 self.backend.close()
-            self.closed.set()
 
     # -- one tick -------------------------------------------------------------------------------------
 

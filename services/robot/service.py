@@ -60,6 +60,9 @@ class SimulatedCell(Protocol):
 
     def scenario_dict(self) -> dict[str, Any]: ...
 
+    @property
+    def scenario_seed(self) -> int | None: ...
+
 
 def _vec3(a: Any) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
@@ -225,9 +228,9 @@ class RobotService(Service):
         if now >= self._next_scene_ns:
             self._next_scene_ns = now + int(1e9 / self.settings.scene_rate_hz)
             scene_pub, task_pub = self._pubs["scene"], self._pubs["task"]
-            seed = sim.scenario_dict().get("seed")
             scene_pub.put(SceneState(header=scene_pub.header(stamp_ns=now, frame_id="base"),
-                                     objects=tuple(sim.scene_objects()), scenario_seed=seed))  # fmt: skip
+                                     objects=tuple(sim.scene_objects()),
+                                     scenario_seed=sim.scenario_seed))  # fmt: skip
             grasped, in_box = sim.task_signals()
             task_pub.put(TaskStatus(header=task_pub.header(stamp_ns=now), grasped=grasped, in_box=in_box))
 

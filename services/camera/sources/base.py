@@ -119,11 +119,6 @@ def register_source[C: type[SourceConfig]](
     return SOURCES.register(name, factory)
 
 
-def source_names() -> list[str]:
-    """Registered and built-in source names."""
-    return SOURCES.names()
-
-
 def parse_source_config(value: Any) -> SourceConfig:
     """The config of the source named by ``value["type"]``. Raises :class:`UnknownSourceError` or pydantic's
     ``ValidationError``."""

@@ -113,11 +113,6 @@ def register_backend[C: type[BackendConfig]](
     return BACKENDS.register(name, factory)
 
 
-def backend_names() -> list[str]:
-    """The registered and built-in backend names."""
-    return BACKENDS.names()
-
-
 def parse_backend_config(value: Any) -> BackendConfig:
     """Build the config of the backend named by ``value["type"]`` (settings: environment or command line).
 

@@ -165,6 +165,11 @@ class MujocoBackend(RobotBackend):
             mode="json"
         )
 
+    @property
+    def scenario_seed(self) -> int | None:
+        """The seed the current scenario was drawn from (None if hand-made)."""
+        return self.sim.scenario.seed
+
     def scenario_dict(self) -> dict[str, Any]:
         """The current scenario as JSON-ready data."""
         return self.sim.scenario.model_dump(mode="json")
