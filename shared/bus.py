@@ -173,6 +173,31 @@ class Publisher[M: Message]:
             self._zpub = None
 
 
+class RawPublisher:
+    """Publisher of encoded payloads on one key (see :meth:`Bus.raw_publisher`). Thread-safe (Zenoh's put)."""
+
+    def __init__(self, key: str, zpub: Any, counters: TopicCounters) -> None:
+        self.key = key
+        self._zpub = zpub
+        self._counters = counters
+
+    def put(self, payload: bytes, encoding: str) -> None:
+        """Publish ``payload`` as is with ``encoding``. Raises :class:`BusError` if closed or Zenoh fails."""
+        if self._zpub is None:
+            raise BusError(f"publisher on {self.key} is closed")
+        try:
+            self._zpub.put(payload, encoding=zenoh.Encoding(encoding) if encoding else None)
+        except zenoh.ZError as exc:
+            raise BusError(f"publishing on {self.key} failed: {exc}") from exc
+        self._counters.add(sent=1, bytes_sent=len(payload))
+
+    def close(self) -> None:
+        """Undeclare the publisher (idempotent)."""
+        if self._zpub is not None:
+            self._zpub.undeclare()
+            self._zpub = None
+
+
 class _SubscriptionBase[T]:
     """Common part of typed and raw subscriptions: the Zenoh subscriber and the bridge queue."""
 
@@ -283,10 +308,16 @@ class RawSubscription(_SubscriptionBase[RawSample]):
     """Undecoded subscription of any key expression (the recorder's view of the bus)."""
 
     def __init__(
-        self, key: str, queue: BridgeQueue[RawSample], counters: TopicCounters, clock: Clock
+        self,
+        key: str,
+        queue: BridgeQueue[RawSample],
+        counters: TopicCounters,
+        clock: Clock,
+        callback: Callable[[RawSample], None] | None = None,
     ) -> None:
         super().__init__(key, queue, counters)
         self._clock = clock
+        self._callback = callback
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """Zenoh thread: copy and bridge. Never raises into Zenoh."""
@@ -301,7 +332,9 @@ class RawSubscription(_SubscriptionBase[RawSample]):
             )
             self.counters.add(received=1, bytes_received=len(payload))
             self.counters.accept(raw.received_monotonic_ns)
-            if self._queue.put(raw) is not PutResult.QUEUED:
+            if self._callback is not None:
+                self._callback(raw)
+            elif self._queue.put(raw) is not PutResult.QUEUED:
                 self.counters.add(dropped=1)
         except Exception:
             log.exception("raw subscription callback failed", extra={"key": self.key})
@@ -329,6 +362,7 @@ class Bus:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._token: Any = None
         self._publishers: list[Publisher[Any]] = []
+        self._raw_publishers: list[RawPublisher] = []
         self._subscriptions: list[_SubscriptionBase[Any]] = []
         self._counters: dict[tuple[str, str], TopicCounters] = {}
         self._warn = RateLimitedLog(log)
@@ -395,8 +429,11 @@ class Bus:
             sub.close()
         for pub in self._publishers:
             pub.close()
+        for raw in self._raw_publishers:
+            raw.close()
         self._subscriptions.clear()
         self._publishers.clear()
+        self._raw_publishers.clear()
         if self._token is not None:
             self._token.undeclare()
             self._token = None
@@ -479,9 +516,18 @@ class Bus:
         return sub
 
     def subscribe_raw(
-        self, key_expr: str, *, depth: int = 4096, delivery: Delivery = Delivery.LOSSLESS
+        self,
+        key_expr: str,
+        *,
+        depth: int = 4096,
+        delivery: Delivery = Delivery.LOSSLESS,
+        callback: Callable[[RawSample], None] | None = None,
     ) -> RawSubscription:
-        """Subscribe to any key expression of this cell without decoding (recording, bridging)."""
+        """Subscribe to any key expression of this cell without decoding (recording, bridging).
+
+        ``callback``: call ``callback(sample)`` on Zenoh's delivery thread instead of queueing for asyncio (the
+        recorder hands samples straight to its writer thread); the same rules as :meth:`subscribe`'s.
+        """
         session = self._require_open()
         assert self._loop is not None
         if not zenoh.KeyExpr(cell_pattern(self.cell)).includes(zenoh.KeyExpr(key_expr)):
@@ -489,10 +535,23 @@ class Bus:
         queue: BridgeQueue[RawSample] = BridgeQueue(
             self._loop, delivery, depth, self.settings.lossless_block_timeout_ms / 1000
         )
-        sub = RawSubscription(key_expr, queue, self._counter(key_expr, "*raw*"), self.clock)
+        sub = RawSubscription(key_expr, queue, self._counter(key_expr, "*raw*"), self.clock, callback)
         sub._attach(session.declare_subscriber(key_expr, sub._on_sample))
         self._subscriptions.append(sub)
         return sub
+
+    def raw_publisher(self, key: str) -> RawPublisher:
+        """Publish already-encoded payloads on ``key`` of this cell (replay of recordings).
+
+        Lossless: congestion control blocks rather than drops. Raises ``ValueError`` for a key outside the cell.
+        """
+        session = self._require_open()
+        if not zenoh.KeyExpr(cell_pattern(self.cell)).includes(zenoh.KeyExpr(key)):
+            raise ValueError(f"{key!r} is outside cell {self.cell!r}")
+        zpub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = RawPublisher(key, zpub, self._counter(key, "*raw*"))
+        self._raw_publishers.append(pub)
+        return pub
 
     def counters(self) -> list[dict[str, Any]]:
         """Snapshots of every topic's counters (for /metrics)."""

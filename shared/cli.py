@@ -40,10 +40,25 @@ COMMANDS: dict[str, Command] = {
         "services.policy.main:main",
         "run the policy service (LeRobot checkpoint or scripted expert) producing action chunks",
     ),
+    "recorder": Command(
+        "services.recorder.main:main", "run the recorder service (MCAP episodes over HTTP, crash-safe)"
+    ),
+    "episode": Command(
+        "services.recorder.client:episode_main", "start, stop and list episodes (recorder HTTP API)"
+    ),
+    "mcap": Command(
+        "services.recorder.client:mcap_main", "inspect or recover MCAP recordings (info, recover)"
+    ),
+    "replay": Command(
+        "services.recorder.replay:main",
+        "republish an MCAP recording onto the bus (timing, rate, loop, evaluation)",
+    ),
+    "export": Command("services.recorder.export:main", "export MCAP episodes as a LeRobot dataset (v3)"),
     "robot": Command(
         "services.robot.main:main", "run the robot service (MuJoCo twin or a real UR over RTDE)"
     ),
     "router": Command("shared.tools.router:main", "run a Zenoh router (a Python session in router mode)"),
+    "status": Command("shared.tools.status:main", "is the cell up? each service's /readyz and bus presence"),
     "topics": Command("shared.tools.topics:main", "print the topic table: key expressions, messages, QoS"),
 }
 

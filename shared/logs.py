@@ -75,6 +75,13 @@ class RateLimitedLog:
 
     def warning(self, limit_key: str, msg: str, **fields: Any) -> None:
         """Log ``msg`` at WARNING unless ``limit_key`` was logged less than ``interval_s`` ago."""
+        self._log(logging.WARNING, limit_key, msg, fields)
+
+    def error(self, limit_key: str, msg: str, **fields: Any) -> None:
+        """Log ``msg`` at ERROR unless ``limit_key`` was logged less than ``interval_s`` ago."""
+        self._log(logging.ERROR, limit_key, msg, fields)
+
+    def _log(self, level: int, limit_key: str, msg: str, fields: dict[str, Any]) -> None:
         now = time.monotonic()
         with self._lock:
             if now - self._last.get(limit_key, -1e18) < self._interval_s:
@@ -82,4 +89,4 @@ class RateLimitedLog:
                 return
             self._last[limit_key] = now
             suppressed = self._suppressed.pop(limit_key, 0)
-        self._logger.warning(msg, extra={**fields, "suppressed": suppressed} if suppressed else fields)
+        self._logger.log(level, msg, extra={**fields, "suppressed": suppressed} if suppressed else fields)

@@ -138,6 +138,11 @@ def cell_pattern(cell: str) -> str:
     return f"{ROOT}/{validate_cell(cell)}/**"
 
 
+def cell_key(cell: str, relative: str) -> str:
+    """``relative`` (a key expression below the cell, e.g. ``camera/**``) prefixed with ``cell``'s root."""
+    return f"{ROOT}/{validate_cell(cell)}/{relative.lstrip('/')}"
+
+
 def liveliness_key(cell: str, service: str, instance: str) -> str:
     """The liveliness token key of one running service instance."""
     for part in (service, instance):

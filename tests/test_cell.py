@@ -6,7 +6,9 @@ from __future__ import annotations
 import asyncio
 import signal
 import time
+import urllib.request
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 
 import pytest
 
@@ -22,8 +24,30 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240
 TASK = "Pick up the green cube and put it in the blue box."
 
 
+@dataclass
+class RunningCell:
+    """The cell's processes: a tester's bus session and each service's HTTP port."""
+
+    bus: Bus
+    ports: dict[str, int]
+
+
+def robot_metric(port: int, name: str) -> float:
+    """One counter from the robot's ``/metrics`` (Prometheus text)."""
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as response:
+        text = response.read().decode()
+    for line in text.splitlines():
+        if line.startswith(name + " ") or line.startswith(name + "{"):
+            return float(line.rsplit(" ", 1)[1])
+    raise AssertionError(f"{name} not in the robot's metrics")
+
+
 @pytest.fixture
-async def cell_bus(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[Bus]:
+async def running_cell(
+    endpoint: str, cell: str, processes: Processes, request: pytest.FixtureRequest
+) -> AsyncIterator[RunningCell]:
+    """The cell; ``request.param`` (indirect parametrisation) adds arguments to the policy's command line."""
+    policy_args: tuple[str, ...] = getattr(request, "param", ())
     client = [
         "--cell",
         cell,
@@ -43,7 +67,8 @@ async def cell_bus(endpoint: str, cell: str, processes: Processes) -> AsyncItera
                     "--action-mapping.linear-scale-mps", "0.15", name="robot")  # fmt: skip
     processes.start("-m", "shared.cli", "camera", *client, "--http-port", str(ports["camera"]),
                     "--config-file", "services/camera/examples/twin.yaml", name="camera")  # fmt: skip
-    processes.start("-m", "shared.cli", "policy", *client, "--http-port", str(ports["policy"]), name="policy")
+    processes.start("-m", "shared.cli", "policy", *client, "--http-port", str(ports["policy"]), *policy_args,
+                    name="policy")  # fmt: skip
     bus = Bus(BusSettings(mode=ZenohMode.CLIENT, connect=(endpoint,), multicast_scouting=False), cell=cell,
               service="tester")  # fmt: skip
     await bus.open()
@@ -52,12 +77,13 @@ async def cell_bus(endpoint: str, cell: str, processes: Processes) -> AsyncItera
             await asyncio.to_thread(wait_http, f"http://127.0.0.1:{port}/healthz", timeout_s=90)
             await bus.wait_for_service(name, timeout_s=30)
         assert router.poll() is None, log.read_text()
-        yield bus
+        yield RunningCell(bus, ports)
     finally:
         await bus.close()
 
 
-async def test_one_episode_puts_the_cube_in_the_box(cell_bus: Bus, processes: Processes) -> None:
+async def run_episode(cell_bus: Bus) -> int:
+    """Start an episode on the bus, wait for the cube in the box, stop it; returns the chunks seen."""
     status_sub = cell_bus.subscribe(topic("sim.task"))
     chunks = cell_bus.subscribe(topic("policy.actions"), depth=512)
     frames = cell_bus.subscribe(topic("camera.frames"))
@@ -82,9 +108,30 @@ async def test_one_episode_puts_the_cube_in_the_box(cell_bus: Bus, processes: Pr
         pytest.fail(f"the cube never reached the box (grasped: {grasped}, chunks: {n_chunks})")
     assert grasped and n_chunks > 5
     events.put(EpisodeEvent(header=events.header(), episode_id="ep-1", kind=EpisodeEventKind.STOPPED))
+    return n_chunks
 
 
-async def test_sigint_stops_every_process_cleanly(cell_bus: Bus, processes: Processes) -> None:
+async def test_one_episode_puts_the_cube_in_the_box(running_cell: RunningCell) -> None:
+    await run_episode(running_cell.bus)
+
+
+#: 250 ms extra per inference, 30-step chunks (1 s at 30 Hz): the next chunk is asked for with 0.5 s left
+SLOW_POLICY = ("--added-latency-ms", "250", "--runner", '{"type": "scripted", "chunk_size": 30}')
+
+
+@pytest.mark.parametrize("running_cell", [SLOW_POLICY], indirect=True, ids=["slow-policy"])
+async def test_a_slow_policy_keeps_the_robot_queue_non_empty(running_cell: RunningCell) -> None:
+    """Inference slower than a control period but faster than the chunk: the robot never runs dry."""
+    port = running_cell.ports["robot"]
+    await run_episode(running_cell.bus)
+    chunk_ticks = await asyncio.to_thread(robot_metric, port, "vlacell_robot_chunk_ticks_total")
+    starved = await asyncio.to_thread(robot_metric, port, "vlacell_robot_starved_ticks_total")
+    assert chunk_ticks > 500  # > 4 s of policy control at 125 Hz
+    # The first chunk arrives with its oldest steps already past; after that the queue must never run dry.
+    assert starved / chunk_ticks < 0.02, f"{starved:.0f} of {chunk_ticks:.0f} chunk-mode ticks starved"
+
+
+async def test_sigint_stops_every_process_cleanly(running_cell: RunningCell, processes: Processes) -> None:
     children = processes.started
     for proc in reversed(children):
         proc.send_signal(signal.SIGINT)

@@ -2,10 +2,12 @@
 
 Inference runs while an episode runs (``episode.events``; or always, with ``run_without_episode``): once when
 the episode starts, on every ``robot.chunk_request``, and every ``retry_interval_ms`` until the episode's first
-chunk went out. One worker task serves the requests one at a time (a request arriving during an inference is
-served right after it); ``runner.infer`` runs on a worker thread, never on the event loop. An observation that
-is incomplete, stale (frame set older than ``max_observation_age_ms`` on the robot state's clock, so the twin's
-simulated time works), missing a mapped camera, with a malformed image or a non-finite state is rejected:
+chunk went out; a request whose observation was rejected is retried ``reject_retry_ms`` later with the next one.
+``added_latency_ms`` delays every chunk on purpose (rehearsing a slower model's timing). One worker task serves
+the requests one at a time (a request arriving during an inference is served right after it); ``runner.infer``
+runs on a worker thread, never on the event loop. An observation that is incomplete, stale (its oldest frame
+captured more than ``max_observation_age_ms`` before the newest robot state, both on the devices' clock, so the
+twin's simulated time works), missing a mapped camera, with a malformed image or a non-finite state is rejected:
 counted by reason, logged (rate-limited) and kept as the last rejection for ``/readyz`` and ``/info``.
 """
 
@@ -84,6 +86,7 @@ class PolicyService(Service):
         self.chunks_published = self.requests = self.discarded = 0
         self.rejections: Counter[str] = Counter()
         self.last_rejection = ""
+        self._last_rejected: tuple[str, int | None] | None = None
         self.latency = {"inference": Latency(), "observation_to_publish": Latency()}
         self._wanted, self._busy = asyncio.Event(), False
         self._runner_lock = asyncio.Lock()
@@ -150,11 +153,22 @@ class PolicyService(Service):
             if self.enabled:
                 self._busy = True
                 try:
-                    await self._serve()
+                    served = await self._serve()
                 finally:
                     self._busy = False
+                if not served and self.enabled:
+                    # The request stands until a chunk goes out: try the next observation soon instead of
+                    # waiting for the robot to ask again (a transient gap in the frame sets costs one frame).
+                    await asyncio.sleep(self.settings.reject_retry_ms / 1000)
+                    self._wanted.set()
 
     def _reject(self, reason: str, detail: str) -> None:
+        """Count and log a rejection, once per observation (retries of the same frame set are not recounted)."""
+        frames = self._subs["camera.frames"].latest if "camera.frames" in self._subs else None
+        key = (reason, frames.header.stamp_ns if frames is not None else None)
+        if key == self._last_rejected:
+            return
+        self._last_rejected = key
         self.rejections[reason] += 1
         self.last_rejection = f"{reason}: {detail}"[:500]
         self._warn.warning(f"reject:{reason}", "observation rejected", reason=reason, detail=detail[:500])
@@ -167,7 +181,10 @@ class PolicyService(Service):
             raise Rejected("no_input", f"no {'frame set' if frames is None else 'robot state'} received yet")
         if not frames.complete:
             raise Rejected("incomplete", f"frame set incomplete: {frames.missing}")
-        age_ms = (state.header.stamp_ns - frames.header.stamp_ns) / 1e6
+        # The observation's time is its oldest capture, on the cameras' clock (the twin's simulated time for
+        # its cameras, like the robot state's; wall clock on a real cell), not the frame set's tick time.
+        stamp_ns = min((f.header.stamp_ns for f in frames.frames), default=frames.header.stamp_ns)
+        age_ms = (state.header.stamp_ns - stamp_ns) / 1e6
         if age_ms > self.settings.max_observation_age_ms:
             raise Rejected(
                 "stale", f"frame set {age_ms:.0f} ms old (bound {self.settings.max_observation_age_ms})"
@@ -195,11 +212,12 @@ class PolicyService(Service):
         scene: SceneState | None = self._subs["sim.scene"].latest
         if self.settings.uses_scene and scene is None:
             raise Rejected("no_scene", "the scripted expert needs sim.scene, none received yet")
-        policy_input = PolicyInput(images=images, state=vector, task=self.task, stamp_ns=frames.header.stamp_ns,
+        policy_input = PolicyInput(images=images, state=vector, task=self.task, stamp_ns=stamp_ns,
                                    scene=scene, gripper_position_m=state.gripper_position_m)  # fmt: skip
         return policy_input, frames, max(0.0, age_ms)
 
-    async def _serve(self) -> None:
+    async def _serve(self) -> bool:
+        """One inference from the newest observation; False when it was rejected or failed (no chunk)."""
         started = time.perf_counter()
         generation = self.generation
         try:
@@ -207,18 +225,21 @@ class PolicyService(Service):
             async with self._runner_lock:
                 t0 = time.perf_counter()
                 output = await asyncio.to_thread(self.runner.infer, policy_input)
+                if self.settings.added_latency_ms:
+                    await asyncio.sleep(self.settings.added_latency_ms / 1000)
                 self.latency["inference"].add((time.perf_counter() - t0) * 1000)
         except Rejected as exc:
             self._reject(exc.reason, str(exc))
-            return
+            return False
         except RunnerError as exc:
             self._reject("inference_failed", str(exc))
-            return
+            return False
         if not self.enabled or generation != self.generation:
             self.discarded += 1
-            return
+            return True
         self._publish(policy_input, frames, output)
         self.latency["observation_to_publish"].add(age_ms + (time.perf_counter() - started) * 1000)
+        return True
 
     def _publish(self, policy_input: PolicyInput, frames: FrameSet, output: PolicyOutput) -> None:
         stamp = policy_input.stamp_ns

@@ -43,6 +43,19 @@ class PolicySettings(ServiceSettings):
     )
     default_task: str = Field(default="", max_length=1000, description="prompt when no episode runs")
     run_without_episode: bool = Field(default=False, description="infer with default_task outside episodes")
+    added_latency_ms: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=60_000.0,
+        description="wait this long after every inference before publishing: rehearses a slower model's "
+        "timing (e.g. a full-size VLA) on the twin with a fast runner",
+    )
+    reject_retry_ms: int = Field(
+        default=20,
+        gt=0,
+        le=10_000,
+        description="after a rejected observation, try the next one this much later",
+    )
     retry_interval_ms: int = Field(
         default=250, gt=0, description="while enabled and no chunk was sent yet, try this often"
     )

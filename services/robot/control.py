@@ -54,6 +54,7 @@ class Mailbox:
     chunk_mode: bool = False
     estop: str | None = None
     estop_reset: bool = False
+    hold: bool = False  # drop every target and queued policy step, hold still (episode start / stop)
     calls: list[tuple[Callable[[RobotBackend], Any], Future[Any]]] = field(default_factory=list)
 
     def run_on_control_thread[T](self, fn: Callable[[RobotBackend], T]) -> Future[T]:
@@ -82,6 +83,8 @@ class Tick:
     mode: ControlMode
     result: safety.SafetyResult
     extra_reasons: tuple[str, ...]
+    #: observation stamp (ns) of the policy chunk whose step was applied this tick; None outside chunk steps
+    observation_stamp_ns: int | None = None
 
 
 class ControlLoop:
@@ -119,6 +122,11 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ticks = 0
+        self.chunk_ticks = 0  # ticks in chunk mode (policy in control)
+        self.starved_ticks = 0
+        self._step_observation_ns: int | None = (
+            None  # of those, ticks whose executor queue had no valid step (the arm ramps down)
+        )
         self.last_tick_monotonic_ns = 0
         self.error: str | None = None
 
@@ -178,6 +186,7 @@ class ControlLoop:
         self._drain_mailbox()
         state = self.backend.read_state()
         now = state.stamp_ns
+        self._step_observation_ns = None
         request, extra = self._request(state, now)
         snapshot = safety.RobotSnapshot(
             tcp_position_m=state.tcp_position_m,
@@ -194,7 +203,7 @@ class ControlLoop:
         mode = ControlMode.ESTOP if self._safety.estop_reason else self._mode
         self.ticks += 1
         self.last_tick_monotonic_ns = time.monotonic_ns()
-        self._on_tick(Tick(state, mode, result, extra))
+        self._on_tick(Tick(state, mode, result, extra, self._step_observation_ns))
         return state
 
     def _drain_mailbox(self) -> None:
@@ -207,7 +216,11 @@ class ControlLoop:
             gripper, box.gripper = box.gripper, None
             estop, box.estop = box.estop, None
             reset, box.estop_reset = box.estop_reset, False
+            hold, box.hold = box.hold, False
             chunk_mode = box.chunk_mode
+        if hold:
+            self._clear_targets()
+            chunk_mode = False
         for fn, future in calls:
             try:
                 future.set_result(fn(self.backend))
@@ -289,8 +302,11 @@ class ControlLoop:
             return safety.Request(safety.Twist(lin, ang), grip, now), ()
         if self._mode is ControlMode.CHUNK:
             step = self.executor.due(now)
+            self.chunk_ticks += 1
             if step is None:
+                self.starved_ticks += 1
                 return None, ()  # queue ran dry: the watchdog ramps the arm down until the next chunk
+            self._step_observation_ns = step.chunk_stamp_ns
             mapped = map_action(step.action, self._action_names, self.mapping)
             self._gripper_target = mapped.gripper_position_m
             return safety.Request(safety.Twist(mapped.linear_mps, mapped.angular_radps), mapped.gripper_position_m,

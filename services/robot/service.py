@@ -9,6 +9,7 @@ streams, ``sim.scene`` and ``sim.task`` at their own rates on the simulated cloc
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import time
 from typing import Any, Protocol, runtime_checkable
@@ -25,6 +26,8 @@ from shared.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
+    EpisodeEvent,
+    EpisodeEventKind,
     GripperCommand,
     JointCommand,
     ObjectPose,
@@ -87,6 +90,7 @@ class RobotService(Service):
         self._last_chunk_seen = 0
         self.chunks_received = 0
         self.frames_published = 0
+        self.episode_resets = 0
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -129,6 +133,7 @@ class RobotService(Service):
             ("policy.actions", self._on_chunk),
         ):
             runtime.consume(runtime.bus.subscribe(topic(name)), handler, f"consume-{name}")
+        runtime.consume(runtime.bus.subscribe(topic("episode.events")), self._on_episode, "episode-events")
 
     async def stop(self) -> None:
         if self.loop is not None:
@@ -167,6 +172,40 @@ class RobotService(Service):
         box = self._box()
         with box.lock:
             box.gripper = cmd.position_m
+
+    async def _on_episode(self, event: EpisodeEvent) -> None:
+        """Hold on every episode start and stop; on a start with a scenario, reset the twin's scene to it.
+
+        A scenario the twin refuses (or a real robot asked for one) is logged as an error and the episode runs
+        on the current scene: the recorder validated the body's shape, the twin validates its content."""
+        box = self._box()
+        with box.lock:
+            box.hold = True
+        log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind)})
+        if event.kind is not EpisodeEventKind.STARTED or not event.scenario_json:
+            return
+        sim = self.sim
+        if sim is None:
+            log.error(
+                "episode asks for a scenario but this robot is not the twin",
+                extra={"episode": event.episode_id},
+            )
+            return
+        try:
+            body = json.loads(event.scenario_json)
+            scenario = body.get("scenario")
+            if body.get("random") is not None:
+                scenario = sim.draw_scenario(**body["random"])
+            future = box.run_on_control_thread(lambda _backend: sim.reset_scenario(scenario))
+            await asyncio.wait_for(asyncio.wrap_future(future), 10.0)
+            self.episode_resets += 1
+            log.info(
+                "twin reset for the episode", extra={"episode": event.episode_id, "seed": sim.scenario_seed}
+            )
+        except (ValueError, TypeError, AttributeError, TimeoutError) as exc:
+            log.error(
+                "episode scenario refused", extra={"episode": event.episode_id, "error": str(exc)[:500]}
+            )
 
     def _on_chunk(self, chunk: ActionChunk) -> None:
         if chunk.action_names != self.settings.action_names:
@@ -207,6 +246,7 @@ class RobotService(Service):
             estop_latched=result.state.estop_reason is not None,
             protective_stop=state.protective_stop,
             safety_reasons=tick.extra_reasons + result.reasons,
+            applied_observation_stamp_ns=tick.observation_stamp_ns,
         )
         pub.put(msg)
         self.latest = msg
@@ -274,11 +314,19 @@ class RobotService(Service):
             "vlacell_robot_steps_dropped_total", "counter", "chunk steps whose time passed unapplied"
         )
         frames = Metric("vlacell_robot_frames_total", "counter", "twin camera frames published")
+        chunk_ticks = Metric("vlacell_robot_chunk_ticks_total", "counter", "control ticks in chunk mode")
+        starved = Metric(
+            "vlacell_robot_starved_ticks_total", "counter", "chunk-mode ticks with no action step due"
+        )
+        applied = Metric("vlacell_robot_steps_applied_total", "counter", "chunk steps that became current")
         ticks.add(self.loop.ticks if self.loop else 0)
+        chunk_ticks.add(self.loop.chunk_ticks if self.loop else 0)
+        starved.add(self.loop.starved_ticks if self.loop else 0)
+        applied.add(self.executor.applied)
         chunks.add(self.chunks_received)
         late.add(self.executor.dropped_late)
         frames.add(self.frames_published)
-        return [ticks, chunks, late, frames]
+        return [ticks, chunks, late, frames, chunk_ticks, starved, applied]
 
     def router(self) -> APIRouter:
         from services.robot.api import make_router

@@ -40,7 +40,7 @@ class DecodeError(ValueError):
 
 
 def encoding_of(cls: type[Message]) -> str:
-    """The Zenoh encoding string of a message class, e.g. ``application/x-vlacell;vlacell.robot.RobotState/1``."""
+    """The Zenoh encoding string of a message class, e.g. ``application/x-vlacell;vlacell.robot.RobotState/2``."""
     return f"{MIME};{cls.SCHEMA}/{cls.VERSION}"
 
 

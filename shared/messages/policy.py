@@ -15,7 +15,8 @@ from shared.messages.camera import FrameSet
 class ActionChunk(Message):
     """A sequence of actions computed from one observation.
 
-    - ``observation_stamp_ns``: the stamp of the observation (frame set) the chunk was computed from.
+    - ``observation_stamp_ns``: the stamp of the observation the chunk was computed from (the capture time of
+      its oldest camera frame, on the devices' clock: the robot schedules the steps on that clock).
     - ``target_stamps_ns``: int64 ``(T,)``, when each step should be applied (ns since the epoch).
     - ``actions``: float32 ``(T, D)``, in the units named by ``action_names`` (``D`` entries).
     """
@@ -48,7 +49,8 @@ class ActionChunk(Message):
 class Observation(Message):
     """One observation exactly as a policy consumes it: the camera images, the state vector, the task.
 
-    ``header.stamp_ns`` is the stamp of the frame set the images come from. ``state`` is float32 ``(S,)``
+    ``header.stamp_ns`` is the capture time of the oldest of its frames (the chunk's ``observation_stamp_ns``).
+    ``state`` is float32 ``(S,)``
     with one name per entry in ``state_names`` (the reference model: TCP xyz + quaternion xyzw).
     """
 

@@ -46,11 +46,13 @@ class RobotState(Message):
 
     ``header.stamp_ns`` is the measurement time. ``applied_*`` is what the safety layer let through to the
     motors this tick (never the raw request); ``safety_reasons`` says why it differs from the request (clamps,
-    stops), empty when the request went through unchanged.
+    stops), empty when the request went through unchanged. ``applied_observation_stamp_ns``: in chunk mode, the
+    stamp of the observation the applied action step was computed from (None otherwise), which ties every
+    motor command to the camera frames behind it.
     """
 
     SCHEMA = "vlacell.robot.RobotState"
-    VERSION = 1
+    VERSION = 2
 
     joint_positions_rad: Joints
     joint_velocities_radps: Joints
@@ -66,6 +68,7 @@ class RobotState(Message):
     estop_latched: bool = False
     protective_stop: bool = False
     safety_reasons: tuple[str, ...] = ()
+    applied_observation_stamp_ns: int | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
     def _check_quaternion(self) -> Self:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from collections.abc import AsyncIterator
 from typing import Any
@@ -13,7 +14,7 @@ import pytest
 
 from services.robot.compat import REFERENCE_ACTION_NAMES
 from shared.bus import Bus, Subscription
-from shared.messages import ActionChunk, ControlMode, RobotState, TwistCommand
+from shared.messages import ActionChunk, ControlMode, EpisodeEvent, EpisodeEventKind, RobotState, TwistCommand
 from shared.tools.buscheck import free_tcp_port
 from shared.topics import topic
 from tests.conftest import Processes, listener, wait_http
@@ -157,3 +158,27 @@ async def test_scenario_reset_and_validation(cell: Cell) -> None:
     assert len(drawn.json()["scenario"]["cubes"]) == 2 and drawn.json()["scenario"]["seed"] == 7
     wrong = await cell.http("POST", "/reset", json={"random": {"seed": 7, "cube_colors": ["purple"]}})
     assert wrong.status_code == 422
+
+
+async def test_episode_events_reset_the_twin_and_hold_the_arm(cell: Cell) -> None:
+    events = cell.bus.publisher(topic("episode.events"))
+    await asyncio.sleep(0.3)
+    events.put(EpisodeEvent(header=events.header(), episode_id="ep-a", kind=EpisodeEventKind.STARTED, task="t",
+                            scenario_json=json.dumps({"random": {"seed": 11, "n_cubes": 2}})))  # fmt: skip
+    for _ in range(50):
+        scenario = (await cell.http("GET", "/scenario")).json()
+        if scenario.get("seed") == 11:
+            break
+        await asyncio.sleep(0.1)
+    assert scenario["seed"] == 11 and len(scenario["cubes"]) == 2
+    await cell.stream_twist((0.05, 0.0, 0.0), 0.3)  # moving: the stop event must take the arm to a hold
+    events.put(EpisodeEvent(header=events.header(), episode_id="ep-a", kind=EpisodeEventKind.STOPPED))
+    await asyncio.sleep(0.5)
+    state = await cell.latest()
+    assert state.mode is ControlMode.HOLD and max(abs(v) for v in state.applied_linear_mps) < 1e-6
+    # a malformed scenario is refused by the twin; the robot keeps running on the current scene
+    events.put(EpisodeEvent(header=events.header(), episode_id="ep-b", kind=EpisodeEventKind.STARTED,
+                            scenario_json=json.dumps({"random": {"seed": 1, "cube_colors": ["purple"]}})))  # fmt: skip
+    await asyncio.sleep(0.5)
+    assert (await cell.http("GET", "/scenario")).json()["seed"] == 11
+    assert (await cell.http("GET", "/healthz")).status_code == 200

@@ -286,4 +286,4 @@ def test_unknown_or_incompatible_schemas_raise_schema_error(encoding: str, reaso
 
 def test_encoding_names_schema_and_version() -> None:
     assert encoding_of(Ping) == "application/x-vlacell;vlacell.diag.Ping/1"
-    assert parse_encoding(encoding_of(RobotState)) == ("vlacell.robot.RobotState", 1)
+    assert parse_encoding(encoding_of(RobotState)) == ("vlacell.robot.RobotState", 2)

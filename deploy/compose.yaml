@@ -1,0 +1,170 @@
+# The whole vlacell cell on one host: a Zenoh router and the four services, each its own container.
+#
+#   docker compose -f deploy/compose.yaml up -d --build          # the MuJoCo twin + scripted expert
+#   vlacell status --bus.mode client --bus.connect tcp/127.0.0.1:7447 --no-bus.multicast-scouting
+#   docker compose -f deploy/compose.yaml --profile real up -d --scale robot=0   # a real UR10e instead
+#
+# Every service is a Zenoh client of `router` (no multicast on Docker networks), in the cell named by
+# VLACELL_CELL. Control planes (/healthz, /readyz, /metrics, ...) are published on 127.0.0.1 only unless
+# VLACELL_HTTP_BIND says otherwise: they are unauthenticated and include e-stop reset. deploy/README.md has
+# the variables, the real robot, the edge/workstation split and the GPU notes.
+
+name: vlacell
+
+# Cell-wide settings every vlacell container reads (shared/settings.py: VLACELL_CELL, VLACELL_BUS__*,
+# VLACELL_LOG_*).
+x-cell-env: &cell-env
+  VLACELL_CELL: ${VLACELL_CELL:-default}
+  VLACELL_BUS__MODE: client
+  VLACELL_BUS__CONNECT: tcp/router:7447
+  VLACELL_BUS__MULTICAST_SCOUTING: "false"
+  VLACELL_BUS__SHARED_MEMORY: "false"
+  VLACELL_LOG_LEVEL: ${VLACELL_LOG_LEVEL:-INFO}
+  VLACELL_LOG_FORMAT: ${VLACELL_LOG_FORMAT:-json}
+
+x-service: &service
+  restart: on-failure:5
+  init: true
+  stop_grace_period: 10s
+  depends_on:
+    router:
+      condition: service_healthy
+
+x-health: &health
+  interval: 5s
+  timeout: 3s
+  retries: 3
+  start_period: 60s
+
+services:
+  router:
+    # zenohd at the version of the eclipse-zenoh Python package the services use (1.10.2).
+    image: eclipse/zenoh:1.10.2
+    restart: on-failure:5
+    command: ["-c", "/etc/zenoh/router.json5"]
+    environment:
+      RUST_LOG: ${VLACELL_ZENOH_LOG:-info}
+    volumes:
+      - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
+    ports:
+      - "${VLACELL_ZENOH_BIND:-0.0.0.0}:7447:7447"
+    healthcheck:
+      # The image is Alpine-based: busybox wget asks the REST plugin (loopback only) for the router's own
+      # admin-space entry; it answers once zenohd has started its runtime.
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
+      interval: 5s
+      timeout: 3s
+      retries: 5
+      start_period: 5s
+
+  robot:
+    <<: *service
+    image: vlacell/robot:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: robot }
+    command: ["robot"]
+    environment:
+      <<: *cell-env
+      VLACELL_ROBOT_HTTP_HOST: 0.0.0.0
+      # The scripted expert plans 0.15 m/s per unit of normalised action (its runner's linear_scale_mps);
+      # a LeRobot checkpoint trained on the reference cell expects 0.05 (see deploy/README.md).
+      VLACELL_ROBOT_ACTION_MAPPING__LINEAR_SCALE_MPS: ${VLACELL_TWIN_LINEAR_SCALE_MPS:-0.15}
+    ports:
+      - "${VLACELL_HTTP_BIND:-127.0.0.1}:8003:8003"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8003/healthz', timeout=2)"]
+
+  robot-real:
+    # A real UR e-series over RTDE with a Robotiq gripper on its URCap socket. Start it with
+    # `--profile real --scale robot=0`: the twin and a real arm must never share a cell.
+    <<: *service
+    profiles: [real]
+    image: vlacell/robot:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: robot }
+    command: ["robot"]
+    # Host networking: no NAT between the 500 Hz RTDE loop and the controller. The router is then reached
+    # on the host's published port.
+    network_mode: host
+    # Never restarted automatically: a restart would clear a latched software e-stop.
+    restart: "no"
+    environment:
+      <<: *cell-env
+      VLACELL_BUS__CONNECT: tcp/127.0.0.1:7447
+      VLACELL_ROBOT_HTTP_HOST: ${VLACELL_HTTP_BIND:-127.0.0.1}
+      VLACELL_ROBOT_BACKEND__TYPE: ur_rtde
+      # Empty when unset: the service then refuses to start ("backend.host: at least 1 character"). A
+      # ${VLACELL_UR_HOST:?...} here would break `docker compose up` of the twin, because compose
+      # interpolates every service, also those of inactive profiles.
+      VLACELL_ROBOT_BACKEND__HOST: ${VLACELL_UR_HOST:-}
+      VLACELL_ROBOT_BACKEND__GRIPPER_ENABLED: ${VLACELL_UR_GRIPPER:-true}
+      # The safety layer's limits for this cell (defaults: SafetyLimits in services/robot/safety.py): set the
+      # TCP workspace box (base frame, metres) to the real cell's free space before the first motion. Tuples
+      # go in the JSON form of the whole group; single numbers can use LIMITS__<FIELD>.
+      VLACELL_ROBOT_LIMITS: >-
+        {"workspace_min_m": ${VLACELL_UR_WORKSPACE_MIN_M:-[-1.0, -1.0, 0.0]},
+        "workspace_max_m": ${VLACELL_UR_WORKSPACE_MAX_M:-[1.0, 1.0, 1.2]}}
+      VLACELL_ROBOT_LIMITS__MAX_LINEAR_SPEED_MPS: ${VLACELL_UR_MAX_LINEAR_SPEED_MPS:-0.25}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8003/healthz', timeout=2)"]
+
+  camera:
+    <<: *service
+    image: vlacell/camera:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: camera }
+    command: ["camera"]
+    environment:
+      <<: *cell-env
+      VLACELL_CAMERA_HTTP_HOST: 0.0.0.0
+      # The twin's three device streams (services/camera/examples/, copied into the image).
+      VLACELL_CAMERA_CONFIG_FILE: /etc/vlacell/camera/twin.yaml
+    ports:
+      - "${VLACELL_HTTP_BIND:-127.0.0.1}:8001:8001"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8001/healthz', timeout=2)"]
+
+  policy:
+    <<: *service
+    image: vlacell/policy:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: policy }
+    command: ["policy"]
+    environment:
+      <<: *cell-env
+      VLACELL_POLICY_HTTP_HOST: 0.0.0.0
+    volumes:
+      - hf-cache:/home/vlacell/.cache/huggingface
+    ports:
+      - "${VLACELL_HTTP_BIND:-127.0.0.1}:8002:8002"
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+    healthcheck:
+      <<: *health
+      start_period: 300s  # loading a checkpoint (and its VLM backbone) takes a while
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8002/healthz', timeout=2)"]
+
+  recorder:
+    <<: *service
+    image: vlacell/recorder:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: recorder }
+    command: ["recorder"]
+    environment:
+      <<: *cell-env
+      VLACELL_RECORDER_HTTP_HOST: 0.0.0.0
+      VLACELL_RECORDER_RECORDINGS_DIR: /var/lib/vlacell/recordings
+    volumes:
+      - recordings:/var/lib/vlacell/recordings
+    ports:
+      - "${VLACELL_HTTP_BIND:-127.0.0.1}:8004:8004"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8004/healthz', timeout=2)"]
+
+volumes:
+  recordings: {}
+  hf-cache: {}
