@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# README command (a): set up, then run the main job. Until the full cell lands this is the bus check: an echo
-# service in a second process, typed messages of command and observation size through real Zenoh sessions,
-# checked byte for byte, with round-trip times printed.
+# README command (a): set up, then run the main job: the whole cell on the MuJoCo twin (four services as
+# processes on an embedded Zenoh network, no router, no docker), three pick-and-place episodes through the
+# recorder's HTTP API with the scripted expert, a table of outcomes, the MCAP recordings and an exported LeRobot
+# dataset in ./vlacell-demo. Arguments go to `vlacell demo` (e.g. --episodes 5, --policy-path DIR).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev robot camera
-exec .venv/bin/vlacell bus-check "$@"
+scripts/setup.sh dev robot camera policy recorder
+exec .venv/bin/vlacell demo "$@"

@@ -35,6 +35,10 @@ COMMANDS: dict[str, Command] = {
     "camera": Command(
         "services.camera.main:main", "run the camera service (edge aggregation into synchronised frame sets)"
     ),
+    "demo": Command(
+        "shared.tools.demo:main",
+        "the main job: the cell on the twin, N pick-and-place episodes, MCAP + dataset",
+    ),
     "echo": Command("shared.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
     "policy": Command(
         "services.policy.main:main",
@@ -59,6 +63,9 @@ COMMANDS: dict[str, Command] = {
     ),
     "router": Command("shared.tools.router:main", "run a Zenoh router (a Python session in router mode)"),
     "status": Command("shared.tools.status:main", "is the cell up? each service's /readyz and bus presence"),
+    "up": Command(
+        "shared.tools.up:main", "run the whole cell on this machine (twin, embedded network) until Ctrl-C"
+    ),
     "topics": Command("shared.tools.topics:main", "print the topic table: key expressions, messages, QoS"),
 }
 

@@ -54,7 +54,7 @@ class Mailbox:
     chunk_mode: bool = False
     estop: str | None = None
     estop_reset: bool = False
-    hold: bool = False  # drop every target and queued policy step, hold still (episode start / stop)
+    hold: bool = False  # drop every teleop / pose / joint target and hold still (episode start / stop)
     calls: list[tuple[Callable[[RobotBackend], Any], Future[Any]]] = field(default_factory=list)
 
     def run_on_control_thread[T](self, fn: Callable[[RobotBackend], T]) -> Future[T]:
@@ -218,9 +218,11 @@ class ControlLoop:
             reset, box.estop_reset = box.estop_reset, False
             hold, box.hold = box.hold, False
             chunk_mode = box.chunk_mode
-        if hold:
-            self._clear_targets()
-            chunk_mode = False
+        if hold:  # the event loop already emptied the executor (in order with the chunks it adds)
+            self._twist_cmd = None
+            self._pose = None
+            self._joint = None
+            self._mode = ControlMode.HOLD
         for fn, future in calls:
             try:
                 future.set_result(fn(self.backend))

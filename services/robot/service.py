@@ -91,6 +91,8 @@ class RobotService(Service):
         self.chunks_received = 0
         self.frames_published = 0
         self.episode_resets = 0
+        self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
+        self._fresh_after_ns: int | None = None
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -148,6 +150,7 @@ class RobotService(Service):
         return self.loop.mailbox
 
     def _on_twist(self, cmd: TwistCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
             box.twist = (
@@ -158,12 +161,14 @@ class RobotService(Service):
             )
 
     def _on_pose(self, cmd: PoseCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
             box.pose = (np.array(cmd.position_m), np.array(cmd.orientation_xyzw), cmd.max_linear_speed_mps,
                         cmd.max_angular_speed_radps)  # fmt: skip
 
     def _on_joint(self, cmd: JointCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
             box.joint = (np.array(cmd.positions_rad), cmd.max_joint_speed_radps)
@@ -179,9 +184,15 @@ class RobotService(Service):
         A scenario the twin refuses (or a real robot asked for one) is logged as an error and the episode runs
         on the current scene: the recorder validated the body's shape, the twin validates its content."""
         box = self._box()
+        dropped = (
+            self.executor.clear()
+        )  # here, on the loop, so a chunk of the new episode that follows is kept
         with box.lock:
+            box.chunk_mode = False
             box.hold = True
-        log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind)})
+        log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind),
+                                                  "steps_dropped": dropped})  # fmt: skip
+        self._fresh_after_ns = None
         if event.kind is not EpisodeEventKind.STARTED or not event.scenario_json:
             return
         sim = self.sim
@@ -196,8 +207,19 @@ class RobotService(Service):
             scenario = body.get("scenario")
             if body.get("random") is not None:
                 scenario = sim.draw_scenario(**body["random"])
-            future = box.run_on_control_thread(lambda _backend: sim.reset_scenario(scenario))
-            await asyncio.wait_for(asyncio.wrap_future(future), 10.0)
+
+            def reset(backend: RobotBackend) -> int:
+                """Control thread: reset the scene; the backend's clock right after it (ns)."""
+                sim.reset_scenario(scenario)
+                return backend.read_state().stamp_ns
+
+            future = box.run_on_control_thread(reset)
+            reset_stamp_ns = await asyncio.wait_for(asyncio.wrap_future(future), 10.0)
+            # Chunks computed from frames of the old scene are refused; ask for one from the new scene.
+            self.executor.clear()
+            with box.lock:
+                box.chunk_mode = False
+            self._fresh_after_ns = reset_stamp_ns
             self.episode_resets += 1
             log.info(
                 "twin reset for the episode", extra={"episode": event.episode_id, "seed": sim.scenario_seed}
@@ -208,6 +230,16 @@ class RobotService(Service):
             )
 
     def _on_chunk(self, chunk: ActionChunk) -> None:
+        fresh_after = self._fresh_after_ns
+        if fresh_after is not None:
+            if chunk.observation_stamp_ns < fresh_after:
+                self.stale_chunks += 1
+                log.info(
+                    "chunk from before the scene reset refused",
+                    extra={"observation_ns": chunk.observation_stamp_ns},
+                )
+                return
+            self._fresh_after_ns = None
         if chunk.action_names != self.settings.action_names:
             log.warning("chunk with unexpected action names rejected",
                         extra={"names": chunk.action_names, "expected": self.settings.action_names})  # fmt: skip
@@ -276,7 +308,8 @@ class RobotService(Service):
 
     def _maybe_request_chunk(self, now: int) -> None:
         assert self.loop is not None
-        if self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now):
+        waiting_fresh = self._fresh_after_ns is not None  # after a reset: ask until a post-reset chunk came
+        if not waiting_fresh and (self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now)):
             return
         new_chunk = self.chunks_received != self._last_chunk_seen
         if (

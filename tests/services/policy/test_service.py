@@ -216,3 +216,23 @@ async def test_the_scripted_expert_needs_the_scene(endpoint: str, cell: str) -> 
         assert chunk.observation_stamp_ns in (first, stamp)  # whichever frame set was newest
         assert chunk.actions.shape == (15, len(REFERENCE_ACTION_NAMES))
         assert chunk.action_names == REFERENCE_ACTION_NAMES
+
+
+async def test_a_tiny_act_checkpoint_serves_chunks_through_the_service(
+    endpoint: str, cell: str, act: TinyCheckpoint
+) -> None:
+    """The same loading path for another policy type: ACT (15 fps, so steps 1/15 s apart)."""
+    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, policy_path=act.path)
+    async with make_harness(settings, endpoint) as harness:
+        info = (await harness.client.get("/info")).json()
+        assert info["runner"]["policy_type"] == "act"
+        stamp = harness.inputs()
+        await harness.settle()
+        harness.episode(EpisodeEventKind.STARTED)
+        chunk = await harness.chunk()
+        check_chunk(chunk, stamp)
+        assert abs(int(chunk.target_stamps_ns[0]) - stamp - round(1e9 / 15)) <= 1
+        stamp = harness.inputs()
+        await harness.settle()
+        harness.request()
+        check_chunk(await harness.chunk(), stamp)
