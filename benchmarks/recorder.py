@@ -28,10 +28,16 @@ zstd (the default).
 Replay: ``vlacell replay FILE --max`` (and ``--rate 1`` for comparison) of the files of the first run into a
 subscriber process (raw subscription of the cell, a callback counting messages): messages/s (replay's own
 timing loop) and x real time (the recording's span / replay's elapsed time), delivered / sent, the replay
-process's CPU; medians over runs. Run from the repository root::
+process's CPU; medians over runs.
+
+Writer alone (``--writer-only``): CPU ms per message of the converter and of ``EpisodeWriter.write`` per
+compression, in this process on one thread, for the same payloads: what the recorder's writer thread costs.
+
+Run from the repository root::
 
     .venv/bin/python benchmarks/recorder.py                         # 3 runs x 3 compressions of 20 s, ~8 min
     .venv/bin/python benchmarks/recorder.py --runs 1 --seconds 3    # smoke run
+    .venv/bin/python benchmarks/recorder.py --writer-only           # EpisodeWriter alone, in process, ~20 s
 """
 
 from __future__ import annotations
@@ -74,6 +80,7 @@ CAMERA_HZ = 30.0
 STATE_HZ = 125.0
 POOL = 8  # distinct JPEGs per camera
 COMPRESSIONS = ("zstd", "lz4", "none")
+NO_EPISODE = "no-episode"  # baseline: the same load, no episode running
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -338,14 +345,16 @@ def stop(proc: subprocess.Popen[bytes], grace_s: float = 0.0, timeout_s: float =
 
 
 def record_once(compression: str, seconds: float, directory: Path, log_dir: Path) -> dict[str, Any]:
-    """One recording run (see the module docstring)."""
+    """One recording run (see the module docstring). ``compression`` ``NO_EPISODE``: the same load with no
+    episode running (the recorder only receives: its raw subscription stays declared), CPU only."""
+    episode_on = compression != NO_EPISODE
     cell = f"benchrec{os.getpid()}"
     bus_port, http_port = free_tcp_port(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{bus_port}"
     url = f"http://127.0.0.1:{http_port}"
     argv = [sys.executable, "-m", "shared.cli", "recorder", "--cell", cell, "--bus.listen", endpoint,
             "--no-bus.multicast-scouting", "--http-port", str(http_port), "--recordings-dir", str(directory),
-            "--compression", compression, "--log-level", "WARNING"]  # fmt: skip
+            "--compression", compression if episode_on else "zstd", "--log-level", "WARNING"]  # fmt: skip
     log_path = log_dir / f"recorder-{compression}-{time.time_ns()}.log"
     with log_path.open("wb") as sink:
         recorder = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
@@ -363,7 +372,8 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
         for gen, kind in zip(generators, ("camera", "state"), strict=True):
             if readline(gen.stdout, 60, f"{kind} generator") != "ready":  # type: ignore[arg-type]
                 raise RuntimeError(f"{kind} generator did not get ready")
-        episode = http("POST", f"{url}/episodes", {"task": "recorder benchmark", "tags": [compression]})
+        if episode_on:
+            episode = http("POST", f"{url}/episodes", {"task": "recorder benchmark", "tags": [compression]})
         time.sleep(0.2)  # the start event has reached the recorder's own subscription
         received0 = raw_received(url)
         poller.start()
@@ -376,6 +386,15 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
         sent = [json.loads(readline(g.stdout, seconds + 60, "generator")) for g in generators]  # type: ignore[arg-type]
         cpu1, t1 = cpu_s(recorder.pid), time.monotonic()
         threads1 = thread_cpu(recorder.pid)
+        wall = t1 - t0
+        threads = {n: (threads1.get(n, 0.0) - threads0.get(n, 0.0)) / wall for n in threads1}
+        threads_pct = {n: v * 100 for n, v in sorted(threads.items(), key=lambda kv: -kv[1]) if v > 0}
+        if not episode_on:
+            poller.stopping.set()
+            poller.join()
+            return {"compression": compression, "generators": {s["kind"]: s for s in sent},
+                    "received": raw_received(url) - received0, "cpu_pct": (cpu1 - cpu0) / wall * 100,
+                    "threads_pct": threads_pct}  # fmt: skip
         # drain: until the recorder's counts stop changing (everything received is written)
         expected = sum(s["sent"] for s in sent)
         last, changed = -1, time.monotonic()
@@ -401,8 +420,6 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
         size = path.stat().st_size
         lost = {s["kind"]: s["sent"] - in_file.get(s["key"], 0) for s in sent}
         in_file_total = sum(in_file.get(s["key"], 0) for s in sent)
-        wall = t1 - t0
-        threads = {n: (threads1.get(n, 0.0) - threads0.get(n, 0.0)) / wall for n in threads1}
         return {
             "compression": compression,
             "file": str(path),
@@ -417,7 +434,7 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
             "error": stopped["error"],
             "cpu_pct": (cpu1 - cpu0) / wall * 100,
             "cpu_s_per_s": (cpu2 - cpu0) / seconds,
-            "threads_pct": {n: v * 100 for n, v in sorted(threads.items(), key=lambda kv: -kv[1]) if v > 0},
+            "threads_pct": threads_pct,
             "drain_s": t2 - t1,
             "file_mb": size / 1e6,
             "span_s": span_s,
@@ -483,6 +500,85 @@ def replay_once(path: Path, rate: str, span_s: float) -> dict[str, Any]:
         stop(counter, grace_s=5)
 
 
+def writer_costs(
+    framesets: int = 300, states: int = 1250, paced_s: float = 5.0
+) -> dict[str, dict[str, float]]:
+    """In this process, one thread: CPU ms per message of ``Converter.convert`` alone and of
+    ``EpisodeWriter.write`` (convert + MCAP + chunk compression + file write, closing included) per compression,
+    for the benchmark's frame set and robot state payloads, back to back; then the writer paced like the real
+    load for ``paced_s`` (``paced_pct``: its CPU over that wall time, % of one core)."""
+    from services.recorder.convert import Converter
+    from services.recorder.writer import EpisodeWriter
+    from shared.messages import encode, encoding_of
+
+    pools = [jpeg_pool(i) for i in range(len(CAMERAS))]
+    stamp = time.time_ns()
+    sets = [
+        encode(FrameSet(header=Header(stamp_ns=stamp, seq=n, source="bench"), complete=True, frames=tuple(
+            CameraFrame(header=Header(stamp_ns=stamp, seq=n, source="bench", frame_id=name), camera=name,
+                        width_px=WIDTH, height_px=HEIGHT, pixel_format=PixelFormat.JPEG, jpeg=pools[i][n])
+            for i, name in enumerate(CAMERAS))))
+        for n in range(POOL)
+    ]  # fmt: skip
+    robot = [
+        encode(robot_state(Header(stamp_ns=stamp, seq=n, source="bench"), n / STATE_HZ)) for n in range(250)
+    ]
+    loads = {
+        "frame set": (sets, "vlacell/b/camera/frames", encoding_of(FrameSet), framesets, 1 / CAMERA_HZ),
+        "robot state": (robot, "vlacell/b/robot/state", encoding_of(RobotState), states, 1 / STATE_HZ),
+    }
+    out: dict[str, dict[str, float]] = {}
+    converter = Converter()
+    for kind, (payloads, key, encoding, n, _) in loads.items():
+        began = time.thread_time()
+        for i in range(n):
+            converter.convert(key, payloads[i % len(payloads)], encoding, stamp + i)
+        out.setdefault("convert only", {})[kind] = (time.thread_time() - began) / n * 1e3
+    with tempfile.TemporaryDirectory(prefix="vlacell-bench-writer-") as tmp:
+        for comp in COMPRESSIONS:
+            for kind, (payloads, key, encoding, n, period) in loads.items():
+                writer = EpisodeWriter(Path(tmp) / f"{comp}-{kind}.mcap".replace(" ", "-"), compression=comp)
+                began = time.thread_time()
+                for i in range(n):
+                    writer.write(key, payloads[i % len(payloads)], encoding, stamp + int(i * period * 1e9))
+                writer.close()
+                out.setdefault(comp, {})[kind] = (time.thread_time() - began) / n * 1e3
+                writer.path.unlink()
+            # paced like the real load: frame sets at 30 Hz and states at 125 Hz, merged, absolute schedule
+            schedule = sorted([(k / CAMERA_HZ, "frame set", k) for k in range(int(paced_s * CAMERA_HZ))]
+                              + [(k / STATE_HZ, "robot state", k) for k in range(int(paced_s * STATE_HZ))])  # fmt: skip
+            writer = EpisodeWriter(Path(tmp) / f"{comp}-paced.mcap", compression=comp)
+            began, t0 = time.thread_time(), time.monotonic()
+            for at, kind, k in schedule:
+                delay = t0 + at - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                payloads, key, encoding, _, _ = loads[kind]
+                writer.write(key, payloads[k % len(payloads)], encoding, time.time_ns())
+            writer.close()
+            out[comp]["paced_pct"] = (time.thread_time() - began) / (time.monotonic() - t0) * 100
+            writer.path.unlink()
+    return out
+
+
+def writer_report(costs: dict[str, dict[str, float]], command: str) -> str:
+    lines = [
+        "### Writer alone (in process, one thread, CPU ms per message)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"| step | frame set ms | robot state ms | implied % of one core at {CAMERA_HZ:g} + {STATE_HZ:g} Hz "
+        "(back to back costs) | measured % of one core, paced like the load |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for step, c in costs.items():
+        implied = (c["frame set"] * CAMERA_HZ + c["robot state"] * STATE_HZ) / 10
+        label = step if step == "convert only" else f"`EpisodeWriter.write`, {step}"
+        paced = f"{c['paced_pct']:.0f}" if "paced_pct" in c else "-"
+        lines.append(f"| {label} | {c['frame set']:.2f} | {c['robot state']:.3f} | {implied:.0f} | {paced} |")
+    return "\n".join(lines)
+
+
 # -- report ----------------------------------------------------------------------------------------------
 
 
@@ -527,7 +623,8 @@ def report(record: dict[str, list[dict[str, Any]]], replays: dict[str, list[dict
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     base = record.get("zstd")
-    for comp, rs in record.items():
+    recording = {c: rs for c, rs in record.items() if c != NO_EPISODE}
+    for comp, rs in recording.items():
         cpu = [r["cpu_pct"] for r in rs]
         mbs = [r["mb_per_s"] for r in rs]
         sent = f"{med([r['generators']['camera']['sent'] for r in rs]):.0f} / " \
@@ -546,8 +643,17 @@ def report(record: dict[str, list[dict[str, Any]]], replays: dict[str, list[dict
             f"{med([r['drain_s'] for r in rs]):.2f} | {ratios} |"
         )
     allruns = [r for rs in record.values() for r in rs]
-    payload = med([r["payload_mb_per_s"] for r in allruns])
+    payload = med([r["payload_mb_per_s"] for rs in recording.values() for r in rs])
     lines += ["", f"Bus payload offered: {payload:.2f} MB/s (encoded messages, both keys).", ""]
+    if NO_EPISODE in record:
+        rs = record[NO_EPISODE]
+        sent = sum(g["sent"] for r in rs for g in r["generators"].values())
+        lines += [
+            f"Baseline, same load with no episode running (the recorder's raw subscription still receives and "
+            f"copies every sample, then drops it): recorder CPU {spread([r['cpu_pct'] for r in rs], '.0f')} % "
+            f"of one core; received {sum(r['received'] for r in rs)} of {sent} sent.",
+            "",
+        ]
     # per-thread CPU (median over all runs of each compression)
     lines += [
         "Recorder CPU by thread name (% of one core, median over runs; Python threads share one name):",
@@ -614,6 +720,8 @@ def main() -> int:
     parser.add_argument("--compressions", nargs="+", default=list(COMPRESSIONS), choices=COMPRESSIONS)
     parser.add_argument("--replay-runs", type=int, default=None, help="default: --runs")
     parser.add_argument("--no-replay", action="store_true")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the no-episode (receive only) runs")
+    parser.add_argument("--writer-only", action="store_true", help="only the in-process writer costs")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
     parser.add_argument("--generator", nargs=4, metavar=("KIND", "ENDPOINT", "CELL", "SECONDS"),
                         help=argparse.SUPPRESS)  # fmt: skip
@@ -629,19 +737,25 @@ def main() -> int:
     load_start = os.getloadavg()
     started = datetime.now(UTC).strftime("%Y-%m-%d %H:%M")
     command = shlex.join([".venv/bin/python", "benchmarks/recorder.py", *sys.argv[1:]])
+    if args.writer_only:
+        print(machine_line(load_start, started))
+        print(writer_report(writer_costs(), command))
+        return 0
     work = Path(tempfile.mkdtemp(prefix="vlacell-bench-recorder-"))
-    record: dict[str, list[dict[str, Any]]] = {c: [] for c in args.compressions}
+    modes = [*args.compressions, *([] if args.no_baseline else [NO_EPISODE])]
+    record: dict[str, list[dict[str, Any]]] = {c: [] for c in modes}
     replays: dict[str, list[dict[str, Any]]] = {}
     try:
+        costs = writer_costs()
         for i in range(args.runs):
-            for comp in args.compressions:  # interleaved: drift in machine load hits every mode alike
+            for comp in modes:  # interleaved: drift in machine load hits every mode alike
                 directory = work / f"{comp}-{i}"
                 directory.mkdir()
                 result = record_once(comp, args.seconds, directory, work)
                 record[comp].append(result)
-                sys.stderr.write(f"run {i + 1}/{args.runs} {comp}: lost {result['lost_total']}, dropped "
-                                 f"{result['dropped_field']}, CPU {result['cpu_pct']:.0f} %, "
-                                 f"{result['mb_per_s']:.1f} MB/s, queue max {result['max_queued']:.0f}\n")  # fmt: skip
+                summary = {k: result.get(k) for k in ("lost_total", "dropped_field", "cpu_pct", "mb_per_s",
+                                                          "max_queued", "received")}  # fmt: skip
+                sys.stderr.write(f"run {i + 1}/{args.runs} {comp}: {json.dumps(summary)}\n")
                 if i > 0:  # only the first run's files are replayed
                     shutil.rmtree(directory)
         if not args.no_replay:
@@ -654,11 +768,12 @@ def main() -> int:
                     sys.stderr.write(f"replay {i + 1} {comp} {rate}: {result['msgs_per_s']:.0f} msg/s, "
                                      f"x{result['x_real_time']:.2f} real time\n")  # fmt: skip
         print(report(record, replays, args, machine_line(load_start, started), command))
+        print()
+        print(writer_report(costs, command))
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(
-                json.dumps({"command": command, "record": record, "replay": replays}, indent=2)
-            )
+            raw = {"command": command, "record": record, "replay": replays, "writer": costs}
+            args.json.write_text(json.dumps(raw, indent=2))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -185,9 +185,12 @@ class PolicyService(Service):
         # its cameras, like the robot state's; wall clock on a real cell), not the frame set's tick time.
         stamp_ns = min((f.header.stamp_ns for f in frames.frames), default=frames.header.stamp_ns)
         age_ms = (state.header.stamp_ns - stamp_ns) / 1e6
-        if age_ms > self.settings.max_observation_age_ms:
+        bound = self.settings.max_observation_age_ms
+        if age_ms > bound:
+            raise Rejected("stale", f"frame set {age_ms:.0f} ms old (bound {bound})")
+        if -age_ms > bound:  # the newest robot state predates the frames: the state stream stalled
             raise Rejected(
-                "stale", f"frame set {age_ms:.0f} ms old (bound {self.settings.max_observation_age_ms})"
+                "stale_state", f"robot state {-age_ms:.0f} ms older than the frames (bound {bound})"
             )
         by_camera = {f.camera: f for f in frames.frames}
         images: dict[str, np.ndarray[Any, np.dtype[np.uint8]]] = {}

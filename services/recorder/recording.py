@@ -79,6 +79,7 @@ class Recording:
         self._warn = RateLimitedLog(log)
         self._on_error: Callable[[str], None] | None = None
         self.dropped = 0
+        self._drop_lock = threading.Lock()
         self.error: str | None = None
 
     def start(self, on_error: Callable[[str], None] | None = None) -> None:
@@ -95,16 +96,25 @@ class Recording:
         """Zenoh thread: queue ``sample`` if it passes the filter (see the module docstring)."""
         if not self._accepting or not self._filter(sample.key):
             return
+        if self.error is not None:  # the writer stopped: nothing will drain the queue
+            self._count_drop()
+            return
         try:
             self._queue.put(sample, timeout=self._block_timeout_s)
         except queue.Full:
-            self.dropped += 1
+            dropped = self._count_drop()
             self._warn.error("recorder-full", "recording queue full: message dropped", key=sample.key,
-                             dropped=self.dropped)  # fmt: skip
+                             dropped=dropped)  # fmt: skip
 
-    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """Queue a metadata record (written in order with the messages)."""
-        self._queue.put(("metadata", name, dict(data)))
+    def _count_drop(self) -> int:
+        with self._drop_lock:  # several Zenoh delivery threads may drop at once
+            self.dropped += 1
+            return self.dropped
+
+    def add_metadata(self, name: str, data: Mapping[str, str], timeout_s: float = 10.0) -> None:
+        """Queue a metadata record (written in order with the messages). Raises ``queue.Full`` after
+        ``timeout_s`` if the writer does not drain the queue."""
+        self._queue.put(("metadata", name, dict(data)), timeout=timeout_s)
 
     def _run(self) -> None:
         writer = self.writer
@@ -125,9 +135,11 @@ class Recording:
                     writer.add_metadata(item[1], item[2])
                 else:
                     writer.flush_if_due()
-            except (WriteError, ValueError) as exc:
-                self.error = str(exc)
-                log.error("recording failed", extra={"path": str(writer.path), "error": self.error})
+            except (
+                Exception
+            ) as exc:  # any failure ends this recording (reported, never silent); the service stays
+                self.error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, WriteError) else str(exc)
+                log.exception("recording failed", extra={"path": str(writer.path), "error": self.error})
                 if self._on_error is not None:
                     self._on_error(self.error)
 
@@ -135,9 +147,12 @@ class Recording:
         """Stop accepting, write what is queued, add ``outcome_metadata``, close the file. Blocking: call off the
         event loop. A failed recording is closed unfinished (recoverable) and keeps its error."""
         self._accepting = False
-        if outcome_metadata is not None:
-            self.add_metadata("vlacell.outcome", outcome_metadata)
-        self._queue.put(_STOP)
+        try:
+            if outcome_metadata is not None and self.error is None:
+                self.add_metadata("vlacell.outcome", outcome_metadata, timeout_s)
+            self._queue.put(_STOP, timeout=timeout_s)
+        except queue.Full:
+            self.error = self.error or f"writer did not drain its queue within {timeout_s:.0f} s"
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             self.error = self.error or f"writer thread did not finish within {timeout_s:.0f} s"

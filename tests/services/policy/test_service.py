@@ -165,9 +165,9 @@ async def test_chunks_follow_the_episode_and_bad_observations_are_rejected(harne
     assert harness.service.rejections["incomplete"] == 1
 
     stamp = harness.inputs()
-    await harness.settle()
-    harness.request()
-    check_chunk(await harness.chunk(), stamp)  # the service kept going
+    # The service kept going, and the request rejected above still stands: the first usable observation answers
+    # it without a new request.
+    check_chunk(await harness.chunk(), stamp)
 
     metrics = (await harness.client.get("/metrics")).text
     assert 'reason="stale"} 1' in metrics and 'reason="incomplete"} 1' in metrics
