@@ -101,8 +101,16 @@ class EpisodeWriter:
 
     @property
     def bytes_written(self) -> int:
-        """Bytes handed to the file so far (the open chunk excluded); the file size once closed."""
-        return self._size if self._file.closed else self._file.tell()
+        """Bytes handed to the file so far (the open chunk excluded); the file size once closed.
+
+        Safe to read from another thread (the HTTP API): while the file is being closed it answers the last
+        size known."""
+        if self._file.closed:
+            return self._size
+        try:
+            return self._file.tell()
+        except (OSError, ValueError):  # closed under our feet by the writer thread
+            return self._size
 
     @property
     def closed(self) -> bool:
