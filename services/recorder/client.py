@@ -16,6 +16,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+
+def say(text: str, *, err: bool = False) -> None:
+    """A tool's output line: stdout, or stderr with ``err``."""
+    (sys.stderr if err else sys.stdout).write(text + "\n")
+
+
 DEFAULT_URL = os.environ.get("VLACELL_RECORDER_URL", "http://127.0.0.1:8004")
 
 
@@ -81,28 +87,28 @@ def episode_main(argv: Sequence[str] | None = None) -> int:
             elif args.scenario is not None:
                 body["scenario"] = json.loads(args.scenario.read_text())
             info = call(f"{base}/episodes", "POST", body)
-            print(f"started {info['id']}: {info['task']}")
+            say(f"started {info['id']}: {info['task']}")
         elif args.action == "stop":
             episode_id = args.id or call(f"{base}/episodes")["running"]
             if not episode_id:
-                print("no episode is running", file=sys.stderr)
+                say("no episode is running", err=True)
                 return 1
             info = call(
                 f"{base}/episodes/{episode_id}/stop", "POST", {"outcome": args.outcome, "notes": args.notes}
             )
-            print(f"stopped {info['id']}: {info['outcome']}, {info['duration_s']:.1f} s, {info['file']}")
+            say(f"stopped {info['id']}: {info['outcome']}, {info['duration_s']:.1f} s, {info['file']}")
         elif args.action == "list":
             listing = call(f"{base}/episodes")
-            print(f"{'id':<26} {'status':<10} {'outcome':<8} {'dur s':>7} {'msgs':>8} {'MB':>8}  task")
+            say(f"{'id':<26} {'status':<10} {'outcome':<8} {'dur s':>7} {'msgs':>8} {'MB':>8}  task")
             for e in listing["episodes"]:
-                print(_row(e))
+                say(_row(e))
         else:
-            print(json.dumps(call(f"{base}/episodes/{args.id}"), indent=2))
+            say(json.dumps(call(f"{base}/episodes/{args.id}"), indent=2))
     except ApiError as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
+        say(f"recorder: {exc}", err=True)
         return 1
     except OSError as exc:
-        print(f"cannot reach the recorder at {base}: {exc}", file=sys.stderr)
+        say(f"cannot reach the recorder at {base}: {exc}", err=True)
         return 2
     return 0
 
@@ -127,19 +133,19 @@ def mcap_main(argv: Sequence[str] | None = None) -> int:
         if args.action == "recover":
             report = recover(args.file, args.out, keep_original=args.keep_original)
             if not report.recovered:
-                print(f"{args.file}: {report.reason}")
+                say(f"{args.file}: {report.reason}")
             else:
-                print(f"{args.file} -> {report.dst}: kept {report.messages} messages in {report.chunks} chunks "
+                say(f"{args.file} -> {report.dst}: kept {report.messages} messages in {report.chunks} chunks "
                       f"({report.reason})" + (f"; original kept as {report.kept}" if report.kept else ""))  # fmt: skip
             return 0
         episode = open_episode(args.file)
         state = f"unfinished ({episode.truncated_reason})" if episode.truncated else "complete"
-        print(f"{args.file}: {state}, {episode.duration_ns / 1e9:.2f} s")
+        say(f"{args.file}: {state}, {episode.duration_ns / 1e9:.2f} s")
         for name, data in episode.metadata.items():
-            print(f"  {name}: " + ", ".join(f"{k}={v[:80]}" for k, v in data.items() if k != "settings"))
+            say(f"  {name}: " + ", ".join(f"{k}={v[:80]}" for k, v in data.items() if k != "settings"))
         for key, count in sorted(episode.topics().items()):
-            print(f"  {count:>8}  {key}")
+            say(f"  {count:>8}  {key}")
         return 0
     except RecordingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        say(f"error: {exc}", err=True)
         return 1

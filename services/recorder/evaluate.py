@@ -21,13 +21,13 @@ import argparse
 import asyncio
 import bisect
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from services.recorder.client import say
 from services.recorder.features import gripper_closed, label_action
 from services.recorder.reader import EpisodeFile
 from services.recorder.replay import ReplaySettings, retarget
@@ -180,11 +180,11 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
               "action_names": list(REFERENCE_ACTION_NAMES), "mapping": mapping.model_dump(), "summary": summary,
               "per_query": queries}  # fmt: skip
     await asyncio.to_thread(report_path.write_text, json.dumps(report, indent=1))
-    print(f"{len(queries)} chunks compared ({timeouts} unanswered: see the policy's /info for rejections), "
+    say(f"{len(queries)} chunks compared ({timeouts} unanswered: see the policy's /info for rejections), "
           f"{summary.get('steps_compared', 0)} steps; "
           f"report: {report_path}")  # fmt: skip
     for name, stats in summary.get("per_dimension", {}).items():
-        print(f"  {name:<16} MAE {stats['mae']:.4f}  RMSE {stats['rmse']:.4f}  max {stats['max']:.4f}")
+        say(f"  {name:<16} MAE {stats['mae']:.4f}  RMSE {stats['rmse']:.4f}  max {stats['max']:.4f}")
     return 0 if queries else 1
 
 
@@ -197,5 +197,5 @@ async def _wait_chunk(chunks: Any, wanted_stamp_ns: int, timeout_s: float) -> Ac
             return None
         if chunk.observation_stamp_ns == wanted_stamp_ns:
             return chunk
-    print(f"no chunk for observation {wanted_stamp_ns} within {timeout_s:.0f} s", file=sys.stderr)
+    say(f"no chunk for observation {wanted_stamp_ns} within {timeout_s:.0f} s", err=True)
     return None

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from pydantic_settings import SettingsConfigDict
 
+from services.recorder.client import say
 from services.recorder.reader import EpisodeFile, RecordingError, open_episode
 from services.recorder.recording import KeyFilter
 from shared.bus import Bus, RawPublisher
@@ -215,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         episode = open_episode(args.file)
     except RecordingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        say(f"error: {exc}", err=True)
         return 1
     if args.evaluate:
         from services.recorder.evaluate import run_evaluation
@@ -234,8 +235,8 @@ async def _run(
     try:
         await asyncio.sleep(0.5)  # let subscribers' declarations reach this session
         duration = episode.duration_ns / 1e9
-        print(f"replaying {args.file} ({duration:.1f} s, {sum(episode.topics().values())} messages) into cell "
-              f"{settings.cell!r} at {'max speed' if args.max else f'{args.rate:g}x'}", file=sys.stderr)  # fmt: skip
+        say(f"replaying {args.file} ({duration:.1f} s, {sum(episode.topics().values())} messages) into cell "
+              f"{settings.cell!r} at {'max speed' if args.max else f'{args.rate:g}x'}", err=True)  # fmt: skip
         stats = await replay(episode, bus, rate=None if args.max else args.rate, keep=keep,
                              start_offset_s=args.start_offset_s, loop=args.loop)  # fmt: skip
     except KeyboardInterrupt:
@@ -244,6 +245,6 @@ async def _run(
         await bus.close()
     late = sorted(stats.lateness_s)
     p99 = f", lateness p99 {late[int(0.99 * (len(late) - 1))] * 1e3:.2f} ms" if late else ""
-    print(f"sent {stats.total} messages on {len(stats.sent)} keys in {stats.elapsed_s:.2f} s "
+    say(f"sent {stats.total} messages on {len(stats.sent)} keys in {stats.elapsed_s:.2f} s "
           f"({stats.total / max(stats.elapsed_s, 1e-9):.0f} msg/s){p99}")  # fmt: skip
     return 0
