@@ -184,9 +184,9 @@ class RobotService(Service):
         A scenario the twin refuses (or a real robot asked for one) is logged as an error and the episode runs
         on the current scene: the recorder validated the body's shape, the twin validates its content."""
         box = self._box()
-        dropped = (
-            self.executor.clear()
-        )  # here, on the loop, so a chunk of the new episode that follows is kept
+        # Emptied here, on the loop, in order with the chunks it adds: a chunk of the new episode that follows
+        # is kept (the control thread only drops the teleop targets).
+        dropped = self.executor.clear()
         with box.lock:
             box.chunk_mode = False
             box.hold = True

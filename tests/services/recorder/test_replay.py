@@ -118,24 +118,24 @@ def test_keys_move_to_the_target_cell() -> None:
 
 
 async def test_replay_at_1x_keeps_the_original_spacing(
-    endpoint: str, cell: str, recording: Path, processes: Processes
+    endpoint: str, cell: str, recording: Path, processes: Processes, tmp_path: Path
 ) -> None:
-    """``vlacell replay`` as its own process (like against a real policy service); this process listens."""
-    receiver = Bus(listener(endpoint), cell=cell, service="listener")
-    await receiver.open()
-    arrivals: list[float] = []
-    try:
-        receiver.subscribe_raw(
-            TOPICS["robot.state"].key(cell), callback=lambda _s: arrivals.append(time.perf_counter())
-        )
-        proc, log = processes.start("-m", "shared.cli", "replay", str(recording), "--cell", cell, "--bus.connect",
-                                    endpoint, "--no-bus.multicast-scouting", name="replay")  # fmt: skip
-        assert await asyncio.to_thread(proc.wait, 60) == 0, log.read_text()
-        await asyncio.sleep(0.2)
-    finally:
-        await receiver.close()
+    """``vlacell replay`` as its own process into a lean receiver process (like a real subscriber)."""
+    out = tmp_path / "arrivals.txt"
+    key = TOPICS["robot.state"].key(cell)
+    receiver, rlog = processes.start("-m", "tests.services.recorder.arrivals", endpoint, cell, key, "250", str(out),
+                                     name="arrivals")  # fmt: skip
+    deadline = time.monotonic() + 30
+    while not out.with_suffix(".ready").exists():
+        assert receiver.poll() is None and time.monotonic() < deadline, rlog.read_text()
+        await asyncio.sleep(0.1)
+    proc, log = processes.start("-m", "shared.cli", "replay", str(recording), "--cell", cell, "--bus.connect",
+                                endpoint, "--no-bus.multicast-scouting", name="replay")  # fmt: skip
+    assert await asyncio.to_thread(proc.wait, 60) == 0, log.read_text()
+    assert await asyncio.to_thread(receiver.wait, 30) == 0, rlog.read_text()
     output = log.read_text()
     assert "sent 330 messages on 3 keys" in output, output
+    arrivals = [float(line) for line in out.read_text().split()]
     episode = open_episode(recording)
     original = [r.log_time_ns / 1e9 for r in episode.iter_messages(keys=[TOPICS["robot.state"].key(SOURCE)])]
     assert len(arrivals) == len(original) == 250
