@@ -27,6 +27,13 @@ class Command:
         return entry
 
 
+def say(text: str, *, err: bool = False) -> None:
+    """A tool's output line (tools report to the user; services log): stdout, or stderr with ``err``; flushed."""
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
 COMMANDS: dict[str, Command] = {
     "bus-check": Command(
         "shared.tools.buscheck:main",

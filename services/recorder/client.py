@@ -9,18 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import urllib.error
 import urllib.request
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-
-def say(text: str, *, err: bool = False) -> None:
-    """A tool's output line: stdout, or stderr with ``err``."""
-    (sys.stderr if err else sys.stdout).write(text + "\n")
-
+from shared.cli import say
 
 DEFAULT_URL = os.environ.get("VLACELL_RECORDER_URL", "http://127.0.0.1:8004")
 

@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from services.recorder.client import say
 from services.recorder.features import gripper_closed, label_action
 from services.recorder.reader import EpisodeFile
 from services.recorder.replay import ReplaySettings, retarget
 from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
 from shared.bus import Bus, RawPublisher
+from shared.cli import say
 from shared.messages import ActionChunk, ChunkRequest, EpisodeEvent, EpisodeEventKind, FrameSet, RobotState
 from shared.topics import TOPICS, topic
 

@@ -30,10 +30,10 @@ from pathlib import Path
 
 from pydantic_settings import SettingsConfigDict
 
-from services.recorder.client import say
 from services.recorder.reader import EpisodeFile, RecordingError, open_episode
 from services.recorder.recording import KeyFilter
 from shared.bus import Bus, RawPublisher
+from shared.cli import say
 from shared.logs import configure_logging
 from shared.settings import ServiceSettings, load_settings
 from shared.topics import TOPICS, cell_key, cell_pattern

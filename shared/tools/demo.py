@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -24,6 +23,7 @@ from typing import Any
 from services.recorder.client import ApiError, call
 from services.robot.twin.scenario import Scenario
 from shared.bus import Bus
+from shared.cli import say
 from shared.messages import TaskStatus
 from shared.tools.launch import TWIN_LINEAR_SCALE_MPS, Cell, CellError
 from shared.tools.up import add_cell_arguments, plan_from
@@ -73,7 +73,7 @@ async def run_episode(bus: Bus, recorder_url: str, index: int, seed: int, timeou
             now = time.monotonic() - start
             if picked is None and message.grasped.get(color):
                 picked = now
-                print(f"  episode {index + 1}: picked the {color} cube after {now:.1f} s", flush=True)
+                say(f"  episode {index + 1}: picked the {color} cube after {now:.1f} s")
             if message.in_box.get(color):
                 placed = now
                 break
@@ -98,10 +98,10 @@ async def run_episodes(cell: Cell, args: argparse.Namespace) -> list[EpisodeResu
         await asyncio.sleep(1.0)  # subscriptions propagate
         url = cell.launched["recorder"].url
         for i in range(args.episodes):
-            print(f"episode {i + 1}/{args.episodes}: {task_for(Scenario.random(args.seed + i))}", flush=True)
+            say(f"episode {i + 1}/{args.episodes}: {task_for(Scenario.random(args.seed + i))}")
             result = await run_episode(bus, url, i, args.seed + i, args.episode_timeout_s)
             verdict = f"placed after {result.placed_s:.1f} s" if result.placed_s is not None else "NOT placed"
-            print(f"  episode {i + 1}: {result.outcome} ({verdict}), {result.file}", flush=True)
+            say(f"  episode {i + 1}: {result.outcome} ({verdict}), {result.file}")
             results.append(result)
     finally:
         await bus.close()
@@ -124,14 +124,12 @@ def export(results: list[EpisodeResult], recordings: Path, dataset: Path) -> int
     """Export the successful episodes with ``vlacell export``; its exit status."""
     files = [str(recordings / r.file) for r in results if r.outcome == "success"]
     if not files:
-        print("no successful episode to export", file=sys.stderr)
+        say("no successful episode to export", err=True)
         return 1
     try:
         from services.recorder.export import main as export_main
     except ImportError as exc:
-        print(
-            f"dataset export needs LeRobot (the policy extra: ./scripts/setup.sh all): {exc}", file=sys.stderr
-        )
+        say(f"dataset export needs LeRobot (the policy extra: ./scripts/setup.sh all): {exc}", err=True)
         return 1
     return export_main(
         [*files, "--to", str(dataset), "--overwrite", "--linear-scale-mps", str(TWIN_LINEAR_SCALE_MPS)]
@@ -156,25 +154,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     results: list[EpisodeResult] = []
     try:
         cell.start()
-        print(f"bringing the cell up ({', '.join(cell.launched)}; logs in {out / 'logs'}) ...", flush=True)
+        say(f"bringing the cell up ({', '.join(cell.launched)}; logs in {out / 'logs'}) ...")
         cell.wait_ready(args.ready_timeout_s)
-        print(f"cell up in {time.monotonic() - started:.1f} s", flush=True)
+        say(f"cell up in {time.monotonic() - started:.1f} s")
         results = asyncio.run(run_episodes(cell, args))
     except (CellError, ApiError, OSError) as exc:
-        print(f"demo failed: {exc}", file=sys.stderr)
+        say(f"demo failed: {exc}", err=True)
         return 1
     finally:
         codes = cell.stop()
-    print("\n" + table(results), flush=True)
+    say("\n" + table(results))
     status = 0 if all(r.outcome == "success" for r in results) else 1
     exported = None
     if not args.no_export:
-        print(f"\nexporting the successful episodes to {dataset} ...", flush=True)
+        say(f"\nexporting the successful episodes to {dataset} ...")
         exported = export(results, recordings, dataset)
         status = status or exported
     summary: dict[str, Any] = {"episodes": [asdict(r) for r in results], "exit_codes": codes,
                                "wall_s": time.monotonic() - started, "export_status": exported}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"\nrecordings: {recordings}\ndataset:    {dataset if exported == 0 else '(not exported)'}\n"
-          f"logs:       {out / 'logs'}\nsummary:    {out / 'summary.json'}", flush=True)  # fmt: skip
+    say(f"\nrecordings: {recordings}\ndataset:    {dataset if exported == 0 else '(not exported)'}\n"
+          f"logs:       {out / 'logs'}\nsummary:    {out / 'summary.json'}")  # fmt: skip
     return status

@@ -12,12 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
+from shared.cli import say
 from shared.tools.launch import DEFAULT_HTTP_PORTS, SERVICES, Cell, CellError, CellPlan
 
 
@@ -72,29 +72,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = 0
     try:
         cell.start()
-        print(
-            f"starting cell {args.cell!r} ({', '.join(cell.launched)}); logs in {args.log_dir}/", flush=True
-        )
+        say(f"starting cell {args.cell!r} ({', '.join(cell.launched)}); logs in {args.log_dir}/")
         cell.wait_ready(args.ready_timeout_s)
-        print(ready_table(cell), flush=True)
-        print("Ctrl-C stops the cell.", flush=True)
+        say(ready_table(cell))
+        say("Ctrl-C stops the cell.")
         while not stop.wait(0.5):
             dead = cell.failed()
             if dead:
                 for launched in dead:
-                    print(f"{launched.name} exited with {launched.proc.returncode}:\n{launched.log_tail()}",
-                          file=sys.stderr)  # fmt: skip
+                    say(
+                        f"{launched.name} exited with {launched.proc.returncode}:\n{launched.log_tail()}",
+                        err=True,
+                    )
                 status = 1
                 break
     except CellError as exc:
-        print(f"the cell did not come up: {exc}", file=sys.stderr)
+        say(f"the cell did not come up: {exc}", err=True)
         status = 1
     finally:
         codes = cell.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     bad = {name: code for name, code in codes.items() if code != 0}
-    print("stopped" + (f" (exit codes {bad})" if bad else ""), flush=True)
+    say("stopped" + (f" (exit codes {bad})" if bad else ""))
     return status or (1 if bad else 0)
 
 
