@@ -29,9 +29,9 @@ import numpy as np
 
 from services.recorder.features import gripper_closed, label_action
 from services.recorder.reader import EpisodeFile
-from services.recorder.replay import ReplaySettings, retarget
+from services.recorder.replay import ReplaySettings, declare_publishers, retarget
 from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
-from shared.bus import Bus, RawPublisher
+from shared.bus import Bus
 from shared.cli import say
 from shared.messages import ActionChunk, ChunkRequest, EpisodeEvent, EpisodeEventKind, FrameSet, RobotState
 from shared.topics import TOPICS, topic
@@ -131,11 +131,7 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
         await bus.wait_for_service("policy", timeout_s=30)
         chunks = bus.subscribe(topic("policy.actions"), depth=64)
         events, request = bus.publisher(topic("episode.events")), bus.publisher(topic("robot.chunk_request"))
-        publishers: dict[str, RawPublisher] = {}
-        for recorded_key in episode.topics():
-            key = retarget(recorded_key, settings.cell)
-            if key not in skipped:
-                publishers[key] = bus.raw_publisher(key)
+        publishers = declare_publishers(episode, bus, lambda key: key not in skipped)
         await asyncio.sleep(0.5)  # declarations reach the policy
         episode_id = f"eval-{int(time.time())}"
         events.put(EpisodeEvent(header=events.header(), episode_id=episode_id, kind=EpisodeEventKind.STARTED,

@@ -62,6 +62,14 @@ def filter_patterns(cell: str, names: Sequence[str]) -> list[str]:
     return [TOPICS[n].pattern(cell) if n in TOPICS else cell_key(cell, n) for n in names]
 
 
+def declare_publishers(
+    episode: EpisodeFile, bus: Bus, keep: Callable[[str], bool]
+) -> dict[str, RawPublisher]:
+    """A raw publisher for every key of ``episode``, moved to ``bus``'s cell, that ``keep`` accepts."""
+    keys = (retarget(recorded, bus.cell) for recorded in episode.topics())
+    return {key: bus.raw_publisher(key) for key in keys if keep(key)}
+
+
 @dataclass
 class ReplayStats:
     """What a replay did: messages per key, the lateness of each send (s, actual - scheduled), loops."""
@@ -93,11 +101,7 @@ async def replay(
     :class:`~services.recorder.reader.RecordingError` for an unreadable file."""
     if rate is not None and rate <= 0:
         raise ValueError(f"rate must be positive, got {rate}")
-    publishers: dict[str, RawPublisher] = {}
-    for recorded_key in episode.topics():  # declared before the clock starts: no declaration on the hot path
-        key = retarget(recorded_key, bus.cell)
-        if keep(key):
-            publishers[key] = bus.raw_publisher(key)
+    publishers = declare_publishers(episode, bus, keep)  # before the clock starts: none on the hot path
     stats = ReplayStats()
     # The prefetch thread decodes while the loop waits to send: hand the GIL over in 0.5 ms, not Python's 5 ms.
     # Everything alive now is moved out of the collector's view: a full collection over a big heap (torch in the

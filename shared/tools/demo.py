@@ -54,6 +54,7 @@ async def run_episode(bus: Bus, recorder_url: str, index: int, seed: int, timeou
     scenario = Scenario.random(seed)
     color = scenario.cubes[0].color
     task = task_for(scenario)
+    say(f"episode {index + 1}: {task}")
     status = bus.subscribe(topic("sim.task"))
     scene = bus.subscribe(topic("sim.scene"))
     body = {"task": task, "scenario": scenario.model_dump(mode="json"), "tags": ["demo"]}
@@ -98,7 +99,6 @@ async def run_episodes(cell: Cell, args: argparse.Namespace) -> list[EpisodeResu
         await asyncio.sleep(1.0)  # subscriptions propagate
         url = cell.launched["recorder"].url
         for i in range(args.episodes):
-            say(f"episode {i + 1}/{args.episodes}: {task_for(Scenario.random(args.seed + i))}")
             result = await run_episode(bus, url, i, args.seed + i, args.episode_timeout_s)
             verdict = f"placed after {result.placed_s:.1f} s" if result.placed_s is not None else "NOT placed"
             say(f"  episode {i + 1}: {result.outcome} ({verdict}), {result.file}")

@@ -14,28 +14,25 @@ Threading: not thread-safe; one owner starts and stops the cell. :meth:`Cell.sto
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import signal
 import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from shared.settings import BusSettings, ZenohMode
 from shared.tools.buscheck import free_tcp_port
+from shared.tools.status import DEFAULT_PORTS, http_get
 
 log = logging.getLogger(__name__)
 
 #: start order (each later one connects to the earlier ones in peer mode)
 SERVICES: tuple[str, ...] = ("robot", "camera", "policy", "recorder")
-#: default HTTP ports of the services (their settings' defaults; ``vlacell status`` asks these)
-DEFAULT_HTTP_PORTS: dict[str, int] = {"router": 8000, "camera": 8001, "policy": 8002, "robot": 8003,
-                                      "recorder": 8004}  # fmt: skip
+#: default HTTP ports of the router and the services (their settings' defaults; ``vlacell status`` asks these)
+DEFAULT_HTTP_PORTS: dict[str, int] = {"router": 8000, **DEFAULT_PORTS}
 #: the scripted expert plans in units of 0.15 m/s per normalised action; the twin's robot scales alike
 TWIN_LINEAR_SCALE_MPS = 0.15
 
@@ -208,16 +205,14 @@ class Cell:
 
 
 def probe(url: str, timeout_s: float = 1.0) -> tuple[bool, str]:
-    """GET ``url``: (answered 200, a short reason). Never raises for network errors."""
-    try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as response:
-            return response.status == 200, "ready"
-    except urllib.error.HTTPError as exc:
-        try:
-            body = json.loads(exc.read() or b"{}")
-        except ValueError:
-            body = {}
-        failing = [f"{c.get('name')}: {c.get('detail')}" for c in body.get("checks", []) if not c.get("ok")]
-        return False, "; ".join(failing) or f"HTTP {exc.code}"
-    except (urllib.error.URLError, OSError) as exc:
-        return False, f"unreachable ({getattr(exc, 'reason', exc)})"
+    """GET ``url``: (answered 200, a short reason: the failing checks, or why it is unreachable). Never raises
+    for network errors."""
+    result = http_get(url, timeout_s)
+    if result.status is None:
+        return False, f"unreachable ({result.error})"
+    if result.status == 200:
+        return True, "ready"
+    failing = [
+        f"{c.get('name')}: {c.get('detail')}" for c in result.body.get("checks", []) if not c.get("ok")
+    ]
+    return False, "; ".join(failing) or f"HTTP {result.status}"
