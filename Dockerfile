@@ -68,7 +68,7 @@ RUN python -m venv /opt/vlacell \
 # configurations are in /etc/vlacell/camera/ (twin.yaml, synthetic.yaml, reference_top.yaml); mount your own.
 FROM base AS camera
 COPY --from=venv-camera /opt/vlacell /opt/vlacell
-COPY services/camera/examples/ /etc/vlacell/camera/
+COPY services/camera/vlacell/camera/examples/ /etc/vlacell/camera/
 ENV VLACELL_CAMERA_HTTP_HOST=0.0.0.0
 USER vlacell
 EXPOSE 8001

@@ -101,13 +101,13 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
-from shared.bridge import BridgeQueue, QueueClosed
-from shared.bus import Bus, Publisher, Received, Subscription
-from shared.messages import CameraFrame, FrameSet, Header, Message, Observation, Ping, PixelFormat
-from shared.messages import codec as wire_codec
-from shared.settings import BusSettings
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import Congestion, Delivery, Priority, topic
+from vlacell.contracts.messages import CameraFrame, FrameSet, Header, Message, Observation, Ping, PixelFormat
+from vlacell.contracts.messages import codec as wire_codec
+from vlacell.contracts.topics import Congestion, Delivery, Priority, topic
+from vlacell.core.bridge import BridgeQueue, QueueClosed
+from vlacell.core.bus import Bus, Publisher, Received, Subscription
+from vlacell.core.settings import BusSettings
+from vlacell.tools.buscheck import free_tcp_port
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_JSON = HERE / "results" / "bus.json"
@@ -605,10 +605,10 @@ def _raw_sub_main(endpoint: str, base: str, result_q: MpQueue[Any], stop_ev: MpE
             while not _should_stop(stop_ev) and time.monotonic() < deadline:
                 stop_ev.wait(CHILD_POLL_S)
             for sub in subs:
-                sub.undeclare()
-            ack_pub.undeclare()
+                sub.undeclare()  # type: ignore[no-untyped-call]
+            ack_pub.undeclare()  # type: ignore[no-untyped-call]
         finally:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]
     except BaseException:  # noqa: BLE001 - reported to the parent, which raises it
         result_q.put(("error", None, traceback.format_exc()))
 

@@ -44,16 +44,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import cv2
 import numpy as np
 
-from services.camera.service import CameraService
-from services.camera.settings import CameraSettings
-from services.camera.sources.base import SourceContext
-from services.camera.sources.synthetic import SyntheticConfig, SyntheticSource
-from shared.bus import Bus
-from shared.messages import FrameSet
-from shared.runtime import ServiceRuntime
-from shared.settings import BusSettings
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import topic
+from vlacell.camera.service import CameraService
+from vlacell.camera.settings import CameraSettings
+from vlacell.camera.sources.base import SourceContext
+from vlacell.camera.sources.synthetic import SyntheticConfig, SyntheticSource
+from vlacell.contracts.messages import FrameSet
+from vlacell.contracts.topics import topic
+from vlacell.core.bus import Bus
+from vlacell.core.runtime import ServiceRuntime
+from vlacell.core.settings import BusSettings
+from vlacell.tools.buscheck import free_tcp_port
 
 NAMES = ("top", "side", "wrist")
 SIZE = (1280, 720)

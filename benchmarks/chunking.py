@@ -1,7 +1,7 @@
 """Asynchronous chunking vs the reference's synchronous stall, through the whole cell on the twin.
 
 The cell (robot twin, camera service, policy service with the scripted expert) runs as separate processes on
-an embedded Zenoh network (``shared/tools/launch.py``). One pick-and-place episode per run; the only difference
+an embedded Zenoh network (``tools/vlacell/tools/launch.py``). One pick-and-place episode per run; the only difference
 between the two modes is the robot's ``chunk_request_threshold``:
 
 - ``async``: 0.5, the robot asks for the next chunk while half of the current one is still queued;
@@ -41,10 +41,10 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.bus import Bus
-from shared.messages import ControlMode, EpisodeEvent, EpisodeEventKind, RobotState
-from shared.tools.launch import Cell, CellPlan
-from shared.topics import Delivery, topic
+from vlacell.contracts.messages import ControlMode, EpisodeEvent, EpisodeEventKind, RobotState
+from vlacell.contracts.topics import Delivery, topic
+from vlacell.core.bus import Bus
+from vlacell.tools.launch import Cell, CellPlan
 
 TASK = "Pick up the green cube and put it in the blue box."
 MODES = {"async": "0.5", "sync": "0.0"}
@@ -53,7 +53,7 @@ MODES = {"async": "0.5", "sync": "0.0"}
 def metric(url: str, name: str) -> float:
     text = urllib.request.urlopen(f"{url}/metrics", timeout=5).read().decode()
     for line in text.splitlines():
-        if line.startswith(name + "{") or line.startswith(name + " "):
+        if line.startswith((name + "{", name + " ")):
             return float(line.rsplit(" ", 1)[1])
     raise KeyError(name)
 

@@ -31,7 +31,7 @@ MODES = {"async (shipped)": {}, "sync (reference stall)": {"VLACELL_ROBOT_CHUNK_
 
 
 def run_demo(out: Path, episodes: int, seed: int, env_extra: dict[str, str], export: bool) -> dict[str, Any]:
-    argv = [sys.executable, "-m", "shared.cli", "demo", "--episodes", str(episodes), "--seed", str(seed),
+    argv = [sys.executable, "-m", "vlacell.tools.cli", "demo", "--episodes", str(episodes), "--seed", str(seed),
             "--out", str(out), "--log-level", "WARNING"] + ([] if export else ["--no-export"])  # fmt: skip
     started = time.monotonic()
     proc = subprocess.run(argv, env={**os.environ, **env_extra}, capture_output=True, text=True, check=False)

@@ -3,7 +3,7 @@
 Builds SmolVLA with random weights at the real dimensions (a SmolVLM2-500M-Video-Instruct config written
 locally: SigLIP 512 px / patch 16 with 12 layers, the first 16 of SmolLM2's 32 layers, a 0.75-wide action
 expert; 450,046,176 parameters), saves it as a LeRobot checkpoint in a temporary directory, then for each
-backbone dtype loads it through :class:`services.policy.runners.lerobot.LeRobotRunner` exactly as the service
+backbone dtype loads it through :class:`vlacell.policy.runners.lerobot.LeRobotRunner` exactly as the service
 does and times ``infer`` (three 512x512 uint8 images + 7 floats -> one 50-action chunk: preprocessing,
 tokenising, 10 flow-matching steps, postprocessing) over ``--runs`` calls after ``--warmup`` calls.
 
@@ -41,15 +41,15 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from services.policy.runners.base import PolicyInput  # noqa: E402
-from services.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device  # noqa: E402
+from tests.services.policy.constants import TASK  # noqa: E402
 from tests.services.policy.tiny_models import (  # noqa: E402
     CAMERA_KEYS,
-    TASK,
     TINY_IMAGE_SHAPE,
     build_full_smolvla,
     build_tiny_smolvla,
 )
+from vlacell.policy.runners.base import PolicyInput  # noqa: E402
+from vlacell.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device  # noqa: E402
 
 
 def percentile(values: list[float], q: float) -> float:

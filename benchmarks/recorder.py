@@ -1,6 +1,6 @@
 """The recorder service under the reference load, and replay throughput (issue 6).
 
-Recording: the recorder runs as its own process (``python -m shared.cli recorder``, a Zenoh peer listening on
+Recording: the recorder runs as its own process (``python -m vlacell.tools.cli recorder``, a Zenoh peer listening on
 loopback TCP, multicast scouting off). Two load-generator processes connect to it and publish with the
 project's bus API, paced on an absolute schedule (a tick more than one period late is skipped and counted):
 
@@ -12,7 +12,7 @@ project's bus API, paced on an absolute schedule (a tick more than one period la
 One run: start the recorder (``--compression zstd | lz4 | none``), wait for ``/readyz``, start the generators and
 wait until they see the recorder, ``POST /episodes``, release the generators for ``--seconds``, wait until the
 recorder has written everything it received (``GET /episodes/{id}`` counts stop changing), ``POST
-/episodes/{id}/stop``, then open the file (``services.recorder.reader.open_episode``) and compare its message
+/episodes/{id}/stop``, then open the file (``vlacell.mcap.reader.open_episode``) and compare its message
 count per key with what the generators sent:
 
 - lost = sent - in the file (the bus's drop-on-congestion and the recorder's queue together); the episode's
@@ -67,12 +67,12 @@ from typing import IO, Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.bus import Bus, RawSample
-from shared.messages import CameraFrame, ControlMode, FrameSet, Header, PixelFormat, RobotState
-from shared.settings import BusSettings
-from shared.tools.buscheck import free_tcp_port
-from shared.tools.launch import probe
-from shared.topics import cell_pattern, topic
+from vlacell.contracts.messages import CameraFrame, ControlMode, FrameSet, Header, PixelFormat, RobotState
+from vlacell.contracts.topics import cell_pattern, topic
+from vlacell.core.bus import Bus, RawSample
+from vlacell.core.settings import BusSettings
+from vlacell.tools.buscheck import free_tcp_port
+from vlacell.tools.launch import probe
 
 CAMERAS = ("top", "side", "wrist")
 WIDTH, HEIGHT = 1280, 720
@@ -352,7 +352,7 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
     bus_port, http_port = free_tcp_port(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{bus_port}"
     url = f"http://127.0.0.1:{http_port}"
-    argv = [sys.executable, "-m", "shared.cli", "recorder", "--cell", cell, "--bus.listen", endpoint,
+    argv = [sys.executable, "-m", "vlacell.tools.cli", "recorder", "--cell", cell, "--bus.listen", endpoint,
             "--no-bus.multicast-scouting", "--http-port", str(http_port), "--recordings-dir", str(directory),
             "--compression", compression if episode_on else "zstd", "--log-level", "WARNING"]  # fmt: skip
     log_path = log_dir / f"recorder-{compression}-{time.time_ns()}.log"
@@ -412,7 +412,7 @@ def record_once(compression: str, seconds: float, directory: Path, log_dir: Path
         poller.join()
         stopped = http("POST", f"{url}/episodes/{episode['id']}/stop", {"outcome": "success"})
         path = directory / stopped["file"]
-        from services.recorder.reader import open_episode
+        from vlacell.mcap.reader import open_episode
 
         recorded = open_episode(path)
         in_file = recorded.topics()
@@ -462,7 +462,7 @@ def replay_once(path: Path, rate: str, span_s: float) -> dict[str, Any]:
         if readline(counter.stdout, 60, "counter") != "ready":  # type: ignore[arg-type]
             raise RuntimeError("counter did not get ready")
         timing = ["--max"] if rate == "max" else ["--rate", rate]
-        argv = [sys.executable, "-m", "shared.cli", "replay", str(path), *timing, "--cell", cell,
+        argv = [sys.executable, "-m", "vlacell.tools.cli", "replay", str(path), *timing, "--cell", cell,
                 "--bus.connect", endpoint, "--no-bus.multicast-scouting", "--log-level", "WARNING"]  # fmt: skip
         usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         began = time.monotonic()
@@ -507,9 +507,9 @@ def writer_costs(
     ``EpisodeWriter.write`` (convert + MCAP + chunk compression + file write, closing included) per compression,
     for the benchmark's frame set and robot state payloads, back to back; then the writer paced like the real
     load for ``paced_s`` (``paced_pct``: its CPU over that wall time, % of one core)."""
-    from services.recorder.convert import Converter
-    from services.recorder.writer import EpisodeWriter
-    from shared.messages import encode, encoding_of
+    from vlacell.contracts.messages import encode, encoding_of
+    from vlacell.mcap.convert import Converter
+    from vlacell.mcap.writer import EpisodeWriter
 
     pools = [jpeg_pool(i) for i in range(len(CAMERAS))]
     stamp = time.time_ns()

@@ -32,22 +32,22 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from services.robot.control import Tick
-from services.robot.service import RobotService
-from services.robot.settings import RobotSettings
-from shared.runtime import ServiceRuntime
-from shared.settings import BusSettings
-from shared.tools.buscheck import free_tcp_port
+from vlacell.core.runtime import ServiceRuntime
+from vlacell.core.settings import BusSettings
+from vlacell.robot.control import Tick
+from vlacell.robot.service import RobotService
+from vlacell.robot.settings import RobotSettings
+from vlacell.tools.buscheck import free_tcp_port
 
 
 def settings(size: tuple[int, int], realtime: bool, cameras_on: bool = True) -> RobotSettings:
-    cameras = {name: size for name in ("top", "side", "wrist")}
+    cameras = dict.fromkeys(("top", "side", "wrist"), size)
     return RobotSettings(
         cell="bench",
         realtime=realtime,
         publish_cameras=cameras_on,
         bus=BusSettings(listen=(f"tcp/127.0.0.1:{free_tcp_port()}",), multicast_scouting=False),
-        backend={"type": "mujoco", "model": {"camera_sizes": cameras}},  # type: ignore[arg-type]
+        backend={"type": "mujoco", "model": {"camera_sizes": cameras}},
     )
 
 
@@ -129,7 +129,7 @@ def main() -> None:
         results = [asyncio.run(run_once((256, 256), True, seconds * 2, cameras_on)) for _ in range(runs)]
 
         def med(key: str, results: list[dict[str, Any]] = results) -> float:
-            return statistics.median(r[key] for r in results)
+            return float(statistics.median(r[key] for r in results))
 
         print(f"| paced 125 Hz, {label} | {med('period_p50_ms'):.2f} | {med('period_p99_ms'):.2f} | "
               f"{med('period_max_ms'):.2f} | {med('dev_p99_ms'):.2f} | {med('rtf'):.3f}x |")  # fmt: skip

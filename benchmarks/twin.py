@@ -33,9 +33,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
-from services.robot.twin.model import CAMERAS, TwinModelConfig
-from services.robot.twin.scenario import Scenario
-from services.robot.twin.sim import TwinConfig, TwinSim
+from vlacell.contracts.scenario import Scenario
+from vlacell.robot.twin.model import CAMERAS, TwinModelConfig
+from vlacell.robot.twin.sim import TwinConfig, TwinSim
 
 
 def physics_steps_per_s(sim: TwinSim, steps: int) -> float:
@@ -91,7 +91,7 @@ def main() -> None:
     render_rows: list[tuple[str, str]] = []
     for size in args.sizes:
         width, height = (int(v) for v in size.lower().split("x"))
-        cfg = TwinModelConfig(camera_sizes={c: (width, height) for c in CAMERAS})
+        cfg = TwinModelConfig(camera_sizes=dict.fromkeys(CAMERAS, (width, height)))
         sim = TwinSim(TwinConfig(model=cfg))
         sim.reset(Scenario.default())
         for camera in CAMERAS:  # create the GL context outside the timed runs

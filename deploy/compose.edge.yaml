@@ -28,7 +28,7 @@ services:
       VLACELL_CAMERA_HTTP_HOST: 0.0.0.0
       VLACELL_CAMERA_CONFIG_FILE: /etc/vlacell/camera/cameras.yaml
     volumes:
-      - ${VLACELL_CAMERA_CONFIG:-../services/camera/examples/reference_top.yaml}:/etc/vlacell/camera/cameras.yaml:ro
+      - ${VLACELL_CAMERA_CONFIG:-../services/camera/vlacell/camera/examples/reference_top.yaml}:/etc/vlacell/camera/cameras.yaml:ro
     devices:
       # One line per camera device the configuration opens (`device: 0` is /dev/video0).
       - ${VLACELL_CAMERA_DEVICE:-/dev/video0}:/dev/video0

@@ -11,7 +11,7 @@
 
 name: vlacell
 
-# Cell-wide settings every vlacell container reads (shared/settings.py: VLACELL_CELL, VLACELL_BUS__*,
+# Cell-wide settings every vlacell container reads (shared/vlacell/core/settings.py: VLACELL_CELL, VLACELL_BUS__*,
 # VLACELL_LOG_*).
 x-cell-env: &cell-env
   VLACELL_CELL: ${VLACELL_CELL:-default}
@@ -97,7 +97,7 @@ services:
       # interpolates every service, also those of inactive profiles.
       VLACELL_ROBOT_BACKEND__HOST: ${VLACELL_UR_HOST:-}
       VLACELL_ROBOT_BACKEND__GRIPPER_ENABLED: ${VLACELL_UR_GRIPPER:-true}
-      # The safety layer's limits for this cell (defaults: SafetyLimits in services/robot/safety.py): set the
+      # The safety layer's limits for this cell (defaults: SafetyLimits in services/robot/vlacell/robot/safety.py): set the
       # TCP workspace box (base frame, metres) to the real cell's free space before the first motion. Tuples
       # go in the JSON form of the whole group; single numbers can use LIMITS__<FIELD>.
       VLACELL_ROBOT_LIMITS: >-
@@ -116,7 +116,7 @@ services:
     environment:
       <<: *cell-env
       VLACELL_CAMERA_HTTP_HOST: 0.0.0.0
-      # The twin's three device streams (services/camera/examples/, copied into the image).
+      # The twin's three device streams (services/camera/vlacell/camera/examples/, copied into the image).
       VLACELL_CAMERA_CONFIG_FILE: /etc/vlacell/camera/twin.yaml
     ports:
       - "${VLACELL_HTTP_BIND:-127.0.0.1}:8001:8001"

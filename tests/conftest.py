@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+import importlib.util
 import signal
 import subprocess
 import sys
@@ -16,10 +17,32 @@ from pathlib import Path
 import httpx
 import pytest
 
-from shared.settings import BusSettings
-from shared.tools.buscheck import free_tcp_port
+from vlacell.core.settings import BusSettings
+from vlacell.tools.buscheck import free_tcp_port
 
 REPO = Path(__file__).resolve().parents[1]
+
+#: test modules that import torch or LeRobot at the top (every test in them is marked ``lerobot``)
+LEROBOT_MODULES = frozenset(
+    {
+        Path("tests/services/policy/test_lerobot_runner.py"),
+        Path("tests/services/policy/tiny_models.py"),
+    }
+)
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """The fast lane (``-m "not lerobot"``) runs without the policy extra: modules that cannot even be imported
+    without it are not collected there. Anywhere else a missing LeRobot is an error, not a skip."""
+    if "not lerobot" not in (config.getoption("markexpr") or ""):
+        return None
+    if importlib.util.find_spec("lerobot") is not None:
+        return None
+    try:
+        relative = collection_path.resolve().relative_to(REPO)
+    except ValueError:
+        return None
+    return True if relative in LEROBOT_MODULES else None
 
 
 @pytest.fixture

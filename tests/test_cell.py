@@ -12,12 +12,12 @@ from dataclasses import dataclass
 
 import pytest
 
-from shared.bus import Bus
-from shared.messages import EpisodeEvent, EpisodeEventKind
-from shared.settings import BusSettings, ZenohMode
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import topic
 from tests.conftest import Processes, wait_http
+from vlacell.contracts.messages import EpisodeEvent, EpisodeEventKind
+from vlacell.contracts.topics import topic
+from vlacell.core.bus import Bus
+from vlacell.core.settings import BusSettings, ZenohMode
+from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -37,7 +37,7 @@ def robot_metric(port: int, name: str) -> float:
     with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as response:
         text = response.read().decode()
     for line in text.splitlines():
-        if line.startswith(name + " ") or line.startswith(name + "{"):
+        if line.startswith((name + " ", name + "{")):
             return float(line.rsplit(" ", 1)[1])
     raise AssertionError(f"{name} not in the robot's metrics")
 
@@ -58,16 +58,16 @@ async def running_cell(
         "--no-bus.multicast-scouting",
     ]
     router_port = free_tcp_port()
-    router, log = processes.start("-m", "shared.cli", "router", "--cell", cell, "--bus.listen", endpoint,
+    router, log = processes.start("-m", "vlacell.tools.cli", "router", "--cell", cell, "--bus.listen", endpoint,
                                   "--http-port", str(router_port), name="router")  # fmt: skip
     await asyncio.to_thread(wait_http, f"http://127.0.0.1:{router_port}/readyz", proc=router, log=log)
     ports = {name: free_tcp_port() for name in ("robot", "camera", "policy")}
     # The scripted expert plans for 0.15 m/s per unit of normalised action; the robot must scale alike.
-    processes.start("-m", "shared.cli", "robot", *client, "--http-port", str(ports["robot"]),
+    processes.start("-m", "vlacell.tools.cli", "robot", *client, "--http-port", str(ports["robot"]),
                     "--action-mapping.linear-scale-mps", "0.15", name="robot")  # fmt: skip
-    processes.start("-m", "shared.cli", "camera", *client, "--http-port", str(ports["camera"]),
-                    "--config-file", "services/camera/examples/twin.yaml", name="camera")  # fmt: skip
-    processes.start("-m", "shared.cli", "policy", *client, "--http-port", str(ports["policy"]), *policy_args,
+    processes.start("-m", "vlacell.tools.cli", "camera", *client, "--http-port", str(ports["camera"]),
+                    "--config-file", "services/camera/vlacell/camera/examples/twin.yaml", name="camera")  # fmt: skip
+    processes.start("-m", "vlacell.tools.cli", "policy", *client, "--http-port", str(ports["policy"]), *policy_args,
                     name="policy")  # fmt: skip
     bus = Bus(BusSettings(mode=ZenohMode.CLIENT, connect=(endpoint,), multicast_scouting=False), cell=cell,
               service="tester")  # fmt: skip

@@ -15,12 +15,12 @@ import httpx
 import numpy as np
 import pytest
 
-from shared.bus import Bus, Subscription
-from shared.messages import ControlMode, RobotState, TwistCommand
-from shared.settings import BusSettings, ZenohMode
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import Delivery, cell_pattern, topic
 from tests.conftest import Processes, wait_http
+from vlacell.contracts.messages import ControlMode, RobotState, TwistCommand
+from vlacell.contracts.topics import Delivery, cell_pattern, topic
+from vlacell.core.bus import Bus, Subscription
+from vlacell.core.settings import BusSettings, ZenohMode
+from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(60)]
 
@@ -52,13 +52,13 @@ class Robot:
 async def two_cells(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[tuple[Robot, Robot]]:
     cells = (f"{cell}a", f"{cell}b")
     router_port = free_tcp_port()
-    router, log = processes.start("-m", "shared.cli", "router", "--bus.listen", endpoint,
+    router, log = processes.start("-m", "vlacell.tools.cli", "router", "--bus.listen", endpoint,
                                   "--http-port", str(router_port), name="router")  # fmt: skip
     await asyncio.to_thread(wait_http, f"http://127.0.0.1:{router_port}/readyz", proc=router, log=log)
     ports = [free_tcp_port() for _ in cells]
 
     def robot_argv(name: str, port: int) -> list[str]:
-        return ["-m", "shared.cli", "robot", "--cell", name, "--bus.mode", "client", "--bus.connect", endpoint,
+        return ["-m", "vlacell.tools.cli", "robot", "--cell", name, "--bus.mode", "client", "--bus.connect", endpoint,
                 "--no-bus.multicast-scouting", "--http-port", str(port), "--no-publish-cameras",
                 "--log-level", "WARNING"]  # fmt: skip
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.harness.paths import PRODUCT_FOLDERS
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -17,9 +19,11 @@ BIN = Path(sys.executable).parent
     [
         [str(BIN / "ruff"), "check", "."],
         [str(BIN / "ruff"), "format", "--check", "."],
-        [str(BIN / "mypy")],
+        # the types are checked against every extra (LeRobot's included): the full lane runs it
+        pytest.param([str(BIN / "mypy")], marks=pytest.mark.lerobot),
+        [str(BIN / "codespell")],
     ],
-    ids=["ruff-check", "ruff-format", "mypy"],
+    ids=["ruff-check", "ruff-format", "mypy", "codespell"],
 )
 @pytest.mark.timeout(300)
 def test_static_checks_pass(argv: list[str]) -> None:
@@ -29,7 +33,7 @@ def test_static_checks_pass(argv: list[str]) -> None:
 
 def test_no_pickle_and_no_print_in_the_product() -> None:
     offenders = []
-    for folder in ("shared", "services"):
+    for folder in PRODUCT_FOLDERS:
         for path in (REPO / folder).rglob("*.py"):
             text = path.read_text()
             if "import pickle" in text or "cloudpickle" in text:

@@ -29,9 +29,9 @@ import yaml
 import zenoh
 from pydantic import BaseModel
 
-from shared.cli import COMMANDS
-from shared.settings import CELL_WIDE_FIELDS, ServiceSettings
 from tests.conftest import REPO
+from vlacell.core.settings import CELL_WIDE_FIELDS, ServiceSettings
+from vlacell.tools.cli import COMMANDS
 
 DEPLOY = REPO / "deploy"
 FILES = ("compose.yaml", "compose.edge.yaml")
@@ -48,7 +48,7 @@ _Loader.add_constructor("!reset", lambda loader, node: None)
 
 
 def load(name: str) -> dict[str, Any]:
-    doc = yaml.load((DEPLOY / name).read_text(), Loader=_Loader)
+    doc = yaml.load((DEPLOY / name).read_text(), Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
     assert isinstance(doc, dict)
     return doc
 
@@ -132,7 +132,7 @@ def settings_class(command: str) -> type[ServiceSettings]:
     """The settings class of ``vlacell <command>``: the ServiceSettings subclass with its env prefix, in the
     command's module or the ``settings`` module beside it."""
     if command not in COMMANDS:
-        pytest.fail(f"'vlacell {command}' is not in shared.cli.COMMANDS (has that service landed?)")
+        pytest.fail(f"'vlacell {command}' is not in vlacell.tools.cli.COMMANDS (has that service landed?)")
     module = COMMANDS[command].target.partition(":")[0]
     prefix = f"VLACELL_{command.upper().replace('-', '')}_"
     for name in (module, module.rpartition(".")[0] + ".settings"):
@@ -402,7 +402,7 @@ def test_recorder_writes_into_its_named_volume(monkeypatch: pytest.MonkeyPatch) 
 
 def test_camera_configuration_files_exist() -> None:
     stage = " ".join(instruction(dockerfile_stages()["camera"], "COPY"))
-    assert "services/camera/examples/ /etc/vlacell/camera/" in stage
+    assert "services/camera/vlacell/camera/examples/ /etc/vlacell/camera/" in stage
     for file, _name, service in vlacell_services():
         path = environment(service).get("VLACELL_CAMERA_CONFIG_FILE")
         if path is None:
@@ -411,7 +411,9 @@ def test_camera_configuration_files_exist() -> None:
             interpolate(v).split(":")[1]: interpolate(v).split(":")[0] for v in service.get("volumes", [])
         }
         host = (
-            DEPLOY / mounted[path] if path in mounted else REPO / "services/camera/examples" / Path(path).name
+            DEPLOY / mounted[path]
+            if path in mounted
+            else REPO / "services/camera/vlacell/camera/examples" / Path(path).name
         )
         assert host.resolve().is_file(), f"{file}: {path} -> {host}"
 
@@ -423,23 +425,44 @@ def test_every_interpolated_variable_is_documented() -> None:
     assert not missing, f"document these in deploy/README.md: {missing}"
 
 
-def _docker_compose() -> list[str] | None:
-    docker = shutil.which("docker")
-    if docker and subprocess.run([docker, "compose", "version"], capture_output=True).returncode == 0:
-        return [docker, "compose"]
-    legacy = shutil.which("docker-compose")
-    return [legacy] if legacy else None
+def _compose_major(argv: list[str]) -> int | None:
+    """The major version a compose command reports (``version --short``: ``2.26.1``, ``v2.26.1`` or ``1.29.2``)."""
+    out = subprocess.run(
+        [*argv, "version", "--short"], capture_output=True, text=True, timeout=30, check=False
+    )
+    match = re.match(r"v?(\d+)\.", out.stdout.strip())
+    return int(match.group(1)) if out.returncode == 0 and match else None
+
+
+def _docker_compose() -> tuple[list[str] | None, str]:
+    """A Compose v2 command (the plugin, or a standalone v2 binary), or None with the reason there is none.
+
+    Compose 1.x (Debian 12's Python ``docker-compose``) rejects the modern specification these files use
+    (``!reset``, ``include``...): its failure would say nothing about the files, so it does not count."""
+    candidates: list[list[str]] = []
+    if docker := shutil.which("docker"):
+        candidates.append([docker, "compose"])
+    if legacy := shutil.which("docker-compose"):
+        candidates.append([legacy])
+    found = []
+    for argv in candidates:
+        major = _compose_major(argv)
+        if major is not None and major >= 2:
+            return argv, ""
+        if major is not None:
+            found.append(f"{' '.join(argv)} is Compose {major}.x")
+    if found:
+        return None, "Compose v2 is not installed (" + "; ".join(found) + ", which rejects the modern spec)"
+    client = " (a docker client is, without it)" if shutil.which("docker") else " (no docker client either)"
+    return None, "the docker compose plugin is not installed" + client
 
 
 @pytest.mark.parametrize(
     "files", [("compose.yaml",), ("compose.yaml", "compose.cpu.yaml"), ("compose.edge.yaml",)], ids=str
 )
 def test_docker_compose_config_accepts_the_files(files: tuple[str, ...]) -> None:
-    compose = _docker_compose()
+    compose, reason = _docker_compose()
     if compose is None:
-        reason = "the docker compose plugin is not installed" + (
-            " (a docker client is, without it)" if shutil.which("docker") else " (no docker client either)"
-        )
         pytest.skip(reason)
     argv = [
         *compose,
@@ -452,3 +475,16 @@ def test_docker_compose_config_accepts_the_files(files: tuple[str, ...]) -> None
     env = {k: v for k, v in os.environ.items() if not k.startswith(("VLACELL_", "COMPOSE_"))} | DEPLOYER
     result = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=60)
     assert result.returncode == 0, result.stderr
+
+
+def test_compose_v1_is_not_taken_for_v2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Debian 12's Compose 1.29 on the PATH (and no plugin) skips the check with the reason; a v2 binary runs it."""
+    fake = tmp_path / "docker-compose"
+    fake.write_text('#!/bin/sh\n[ "$1" = version ] && echo 1.29.2\n')
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", str(tmp_path))
+    compose, reason = _docker_compose()
+    assert compose is None and "Compose 1.x" in reason and "modern spec" in reason
+    fake.write_text('#!/bin/sh\n[ "$1" = version ] && echo v2.26.1\n')
+    compose, reason = _docker_compose()
+    assert compose == [str(fake)] and reason == ""

@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.camera.capture import Backoff, CaptureWorker, WorkerState
-from services.camera.config import CameraConfig
-from services.camera.encode import decode_jpeg, encode_jpeg
-from services.camera.sources.base import (
+from tests.conftest import connector, listener
+from vlacell.camera.capture import Backoff, CaptureWorker, WorkerState
+from vlacell.camera.config import CameraConfig
+from vlacell.camera.sources.base import (
     ChannelOrder,
     FrameSource,
     RawFrame,
@@ -23,11 +23,11 @@ from services.camera.sources.base import (
     make_source,
     parse_source_config,
 )
-from services.camera.sources.zenoh import ZenohSource
-from shared.bus import Bus
-from shared.messages import CameraFrame, PixelFormat
-from shared.topics import topic
-from tests.conftest import connector, listener
+from vlacell.camera.sources.zenoh import ZenohSource
+from vlacell.contracts.jpeg import decode_jpeg, encode_jpeg
+from vlacell.contracts.messages import CameraFrame, PixelFormat
+from vlacell.contracts.topics import topic
+from vlacell.core.bus import Bus
 
 FAST = Backoff(initial_s=0.02, max_s=0.1)
 
@@ -110,7 +110,7 @@ def test_worker_processes_frames_with_pipeline_and_jpeg() -> None:
         assert stats.drops >= stats.frames - 2, "nobody publishes: every replaced frame is a drop"
     finally:
         assert worker.stop(1.0)
-    assert worker.state is WorkerState.STOPPED
+    assert worker.stats().state is WorkerState.STOPPED
 
 
 class Gated(Scripted):

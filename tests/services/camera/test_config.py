@@ -11,13 +11,14 @@ from typing import Any
 import pytest
 import yaml
 
-from services.camera.config import CameraConfig, CameraConfigError, Encoding, load_cameras, parse_cameras
-from services.camera.settings import CameraSettings
-from services.camera.sources.base import ChannelOrder
-from services.camera.sources.zenoh import ZenohSourceConfig
 from tests.conftest import REPO
+from tests.harness.paths import CAMERA_EXAMPLES
+from vlacell.camera.config import CameraConfig, CameraConfigError, Encoding, load_cameras, parse_cameras
+from vlacell.camera.settings import CameraSettings
+from vlacell.camera.sources.base import ChannelOrder
+from vlacell.camera.sources.zenoh import ZenohSourceConfig
 
-EXAMPLES = REPO / "services" / "camera" / "examples"
+EXAMPLES = CAMERA_EXAMPLES
 
 
 def write(tmp_path: Path, cameras: Any, name: str = "cameras.yaml") -> Path:
@@ -154,7 +155,7 @@ def test_settings_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def run_cli(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "shared.cli", "camera", *argv],
+        [sys.executable, "-m", "vlacell.tools.cli", "camera", *argv],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,7 +10,8 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from services.camera.pipeline import (
+from tests.harness.paths import CAMERA_EXAMPLES
+from vlacell.camera.pipeline import (
     Crop,
     Interpolation,
     Pipeline,
@@ -23,9 +23,9 @@ from services.camera.pipeline import (
     rotated_size_px,
     to_rgb,
 )
-from services.camera.sources.base import ChannelOrder, RawFrame
+from vlacell.camera.sources.base import ChannelOrder, RawFrame
 
-EXAMPLE = Path(__file__).resolve().parents[3] / "services" / "camera" / "examples" / "reference_top.yaml"
+EXAMPLE = CAMERA_EXAMPLES / "reference_top.yaml"
 
 Image = np.ndarray[Any, np.dtype[np.uint8]]
 

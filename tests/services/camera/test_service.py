@@ -1,5 +1,5 @@
-"""The camera service: in-process over a real Zenoh session (device streams in, frame sets out, staleness,
-HTTP), and as a process (`python -m shared.cli camera`): a video file and synthetic cameras end to end into a
+"""The camera service: in this process on the in-memory network (device streams in, frame sets out, staleness,
+HTTP), and as a process (`python -m vlacell.tools.cli camera`): a video file and synthetic cameras end to end into a
 subscriber here, recovery shown on /cameras, browser-style snapshot and MJPEG stream, SIGTERM with a stream
 open."""
 
@@ -20,37 +20,34 @@ import numpy as np
 import pytest
 import yaml
 
-from services.camera.api import redact
-from services.camera.config import CameraConfig, parse_cameras
-from services.camera.encode import decode_jpeg
-from services.camera.service import CameraService
-from services.camera.settings import CameraSettings
-from shared.bus import Bus, Subscription
-from shared.http import create_app
-from shared.messages import CameraFrame, FrameSet, PixelFormat
-from shared.runtime import ServiceRuntime, running
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import topic
-from tests.conftest import REPO, Processes, connector, listener, wait_http
+from tests.conftest import Processes, listener, wait_http
+from tests.harness.inproc import in_process
+from tests.harness.paths import CAMERA_EXAMPLES
+from vlacell.camera.api import make_router, redact
+from vlacell.camera.config import CameraConfig, parse_cameras
+from vlacell.camera.service import CameraService
+from vlacell.camera.settings import CameraSettings
+from vlacell.contracts.jpeg import decode_jpeg
+from vlacell.contracts.messages import CameraFrame, FrameSet, PixelFormat
+from vlacell.contracts.topics import topic
+from vlacell.core.bus import Bus, Subscription
+from vlacell.tools.buscheck import free_tcp_port
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.timeout(120)]
 
-TWIN = REPO / "services" / "camera" / "examples" / "twin.yaml"
+TWIN = CAMERA_EXAMPLES / "twin.yaml"
 
 
 @asynccontextmanager
-async def in_process(
-    endpoint: str, cell: str, configs: list[CameraConfig] | None = None, **settings: Any
-) -> AsyncIterator[tuple[CameraService, httpx.AsyncClient]]:
-    """The service with its runtime in this process; ``configs`` bypasses the settings' cameras."""
-    config = CameraSettings(cell=cell, bus=listener(endpoint), http_port=0, **settings)
+async def camera(
+    cell: str, configs: list[CameraConfig] | None = None, **settings: Any
+) -> AsyncIterator[tuple[CameraService, httpx.AsyncClient, Bus]]:
+    """The service in this process on the in-memory network; ``configs`` bypasses the settings' cameras. Yields
+    the service, its HTTP client and the test's bus (standing in for the twin's devices)."""
+    config = CameraSettings(cell=cell, http_port=0, **settings)
     service = CameraService(config, configs)
-    runtime = ServiceRuntime(service, config)
-    app = create_app(runtime)
-    async with running(runtime):
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://camera") as client:
-            yield service, client
+    async with in_process(service, config, make_router(service), tester="robot") as inproc:
+        yield service, inproc.client, inproc.bus
 
 
 async def next_set(sub: Subscription[FrameSet], timeout_s: float = 5.0) -> FrameSet:
@@ -83,12 +80,8 @@ class TwinDevices:
             await asyncio.sleep(1 / 30)
 
 
-async def test_twin_device_streams_become_frame_sets_and_a_stalled_one_is_flagged(
-    endpoint: str, cell: str
-) -> None:
-    async with in_process(endpoint, cell, config_file=TWIN) as (_, client):
-        device_bus = Bus(connector(endpoint), cell=cell, service="robot")
-        await device_bus.open()
+async def test_twin_device_streams_become_frame_sets_and_a_stalled_one_is_flagged(cell: str) -> None:
+    async with camera(cell, config_file=TWIN) as (_, client, device_bus):
         devices = TwinDevices(device_bus)
         task = asyncio.create_task(devices.run())
         try:
@@ -139,10 +132,9 @@ async def test_twin_device_streams_become_frame_sets_and_a_stalled_one_is_flagge
                 assert f'{name}{{service="camera",cell="{cell}"' in metrics, name
         finally:
             task.cancel()
-            await device_bus.close()
 
 
-async def test_http_errors_optional_and_failed_cameras(endpoint: str, cell: str) -> None:
+async def test_http_errors_optional_and_failed_cameras(cell: str) -> None:
     cameras = parse_cameras([
         {"name": "synth", "source": {"type": "synthetic", "width_px": 160, "height_px": 120, "fps": 30}},
         {"name": "quiet", "source": {"type": "zenoh", "camera": "nobody"}, "required": False},
@@ -156,7 +148,7 @@ async def test_http_errors_optional_and_failed_cameras(endpoint: str, cell: str)
         )
     )
     settings = {"cameras": [{"name": "unused", "source": {"type": "synthetic"}}], "output_rate_hz": 50}
-    async with in_process(endpoint, cell, cameras, **settings) as (service, client):
+    async with camera(cell, cameras, **settings) as (service, client, _):
         assert (await client.get("/cameras/nope/snapshot.jpg")).status_code == 404
         assert (await client.get("/cameras/nope")).status_code == 404
         no_frame = await client.get("/cameras/quiet/snapshot.jpg")
@@ -222,7 +214,7 @@ def write_video(path: Path, frames: int = 30, size: tuple[int, int] = (160, 120)
 
 def parse_parts(buffer: bytearray) -> list[tuple[dict[str, str], bytes]]:
     """Complete multipart parts at the start of ``buffer`` (consumed from it)."""
-    parts = []
+    parts: list[tuple[dict[str, str], bytes]] = []
     while True:
         start = buffer.find(b"--frame\r\n")
         head_end = buffer.find(b"\r\n\r\n", start)
@@ -274,7 +266,7 @@ async def camera_process(
     await bus.open()
     port = free_tcp_port()
     proc, log = processes.start(
-        "-m", "shared.cli", "camera", "--config-file", str(config), "--cell", cell, "--bus.connect", endpoint,
+        "-m", "vlacell.tools.cli", "camera", "--config-file", str(config), "--cell", cell, "--bus.connect", endpoint,
         "--no-bus.multicast-scouting", "--http-port", str(port), "--reconnect-initial-s", "0.1", name="camera",
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
@@ -285,6 +277,7 @@ async def camera_process(
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 async def test_video_and_synthetic_cameras_end_to_end_through_zenoh(camera_process: Any) -> None:
     bus, url, proc, _ = camera_process
     sets = bus.subscribe(topic("camera.frames"), depth=64)
@@ -355,6 +348,7 @@ async def test_video_and_synthetic_cameras_end_to_end_through_zenoh(camera_proce
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 async def test_sigterm_with_a_stream_open_stops_within_the_budget(camera_process: Any) -> None:
     _, url, proc, log = camera_process
     got_parts = threading.Event()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from services.camera.sources.base import (
+from vlacell.camera.sources.base import (
     ChannelOrder,
     SourceContext,
     SourceEnded,
@@ -19,9 +19,9 @@ from services.camera.sources.base import (
     make_source,
     parse_source_config,
 )
-from services.camera.sources.opencv import OpenCvConfig, OpenCvSource
-from services.camera.sources.synthetic import SyntheticConfig, SyntheticSource
-from shared.clock import ManualClock
+from vlacell.camera.sources.opencv import OpenCvConfig, OpenCvSource
+from vlacell.camera.sources.synthetic import SyntheticConfig, SyntheticSource
+from vlacell.core.clock import ManualClock
 
 MS = 1_000_000
 

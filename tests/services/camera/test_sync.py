@@ -10,11 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from services.camera.capture import CaptureWorker
-from services.camera.config import CameraConfig
-from services.camera.sources.base import FrameSource, RawFrame, SourceContext, SourceError, make_source
-from services.camera.sync import ProcessedFrame, assemble, frame_age_ns, stale_reason
-from shared.clock import ManualClock
+from vlacell.camera.capture import CaptureWorker
+from vlacell.camera.config import CameraConfig
+from vlacell.camera.sources.base import FrameSource, RawFrame, SourceContext, SourceError, make_source
+from vlacell.camera.sync import ProcessedFrame, assemble, frame_age_ns, stale_reason
+from vlacell.core.clock import ManualClock
 
 MS = 1_000_000
 EPOCH = 1_700_000_000_000_000_000
@@ -118,7 +118,7 @@ def test_three_rates_on_a_manual_clock_skew_bounded_and_stall_flagged_within_the
     periods_ms = {"fast": 1000 / 60, "mid": 1000 / 30, "slow": 1000 / 15}
     latency_ms = {"fast": 2.0, "mid": 5.0, "slow": 8.0}
     offset_ms = {"fast": 3.0, "mid": 11.0, "slow": 29.0}  # cameras are not in phase
-    bound_ns = {name: BOUND_MS * MS for name in periods_ms}
+    bound_ns = dict.fromkeys(periods_ms, BOUND_MS * MS)
     stall_at_ms = 2000.0
     latest: dict[str, ProcessedFrame | None] = dict.fromkeys(periods_ms)
     next_capture = dict(offset_ms)
@@ -126,7 +126,7 @@ def test_three_rates_on_a_manual_clock_skew_bounded_and_stall_flagged_within_the
     next_tick_ms = 1000 / 30
     worst_skew_ns = 0
     flagged_at_ms: float | None = None
-    for step in range(0, 3000 * 4):  # 0.25 ms steps
+    for step in range(3000 * 4):  # 0.25 ms steps
         t_ms = step / 4
         clock.advance(0 if step == 0 else MS // 4)
         for name, due in next_capture.items():

@@ -7,13 +7,14 @@ import os
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before anything imports huggingface_hub
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import pytest
 
-from tests.services.policy.tiny_models import TinyCheckpoint, build_tiny_act, build_tiny_smolvla
+from tests.services.policy.constants import CHUNK
 
-#: chunk size of the tiny test models
-CHUNK = 10
+if TYPE_CHECKING:  # the fixtures import torch and LeRobot only when a test asks for them
+    from tests.services.policy.tiny_models import TinyCheckpoint
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +31,14 @@ def one_torch_thread() -> Iterator[None]:
 @pytest.fixture(scope="session")
 def smolvla(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
     """A tiny SmolVLA saved with ``save_pretrained`` (reference features: 3 cameras, state 7, action 7)."""
+    from tests.services.policy.tiny_models import build_tiny_smolvla
+
     return build_tiny_smolvla(tmp_path_factory.mktemp("smolvla"), chunk_size=CHUNK)
 
 
 @pytest.fixture(scope="session")
 def act(tmp_path_factory: pytest.TempPathFactory) -> TinyCheckpoint:
     """A tiny ACT with the same features."""
+    from tests.services.policy.tiny_models import build_tiny_act
+
     return build_tiny_act(tmp_path_factory.mktemp("act"), chunk_size=CHUNK, fps=15)

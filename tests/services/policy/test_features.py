@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -10,13 +9,13 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from services.policy.features import STATE_SOURCES, FeatureMapping, FeatureMismatchError
-from services.policy.runners.base import RUNNERS, RunnerError
-from services.robot.compat import REFERENCE_ACTION_NAMES, REFERENCE_STATE_NAMES
-from shared.messages import ControlMode, Header, RobotState
+from tests.harness.paths import POLICY_EXAMPLES
+from vlacell.contracts.messages import ControlMode, Header, RobotState
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, REFERENCE_STATE_NAMES
+from vlacell.policy.features import STATE_SOURCES, FeatureMapping, FeatureMismatchError
+from vlacell.policy.runners.base import RUNNERS, RunnerError
 
-REPO = Path(__file__).resolve().parents[3]
-EXAMPLE = REPO / "services" / "policy" / "examples" / "reference_smolvla.yaml"
+EXAMPLE = POLICY_EXAMPLES / "reference_smolvla.yaml"
 CAMS = ("observation.images.camera1", "observation.images.camera2", "observation.images.camera3")
 
 

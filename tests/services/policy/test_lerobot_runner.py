@@ -15,20 +15,20 @@ import pytest
 import torch
 from lerobot.policies.utils import prepare_observation_for_inference  # type: ignore[import-untyped]
 
-from services.policy.features import STATE_SOURCES, FeatureMapping, FeatureMismatchError
-from services.policy.runners.base import PolicyInput, RunnerError, make_runner
-from services.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device
-from services.robot.compat import REFERENCE_ACTION_NAMES
-from tests.services.policy.conftest import CHUNK as TINY_CHUNK
+from tests.services.policy.constants import CHUNK as TINY_CHUNK
+from tests.services.policy.constants import TASK
 from tests.services.policy.tiny_models import (
     CAMERA_KEYS,
-    TASK,
     TINY_IMAGE_SHAPE,
     TinyCheckpoint,
     build_tiny_smolvla,
 )
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES
+from vlacell.policy.features import STATE_SOURCES, FeatureMapping, FeatureMismatchError
+from vlacell.policy.runners.base import PolicyInput, RunnerError, make_runner
+from vlacell.policy.runners.lerobot import LeRobotConfig, LeRobotRunner, resolve_device
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
+pytestmark = [pytest.mark.lerobot, pytest.mark.usefixtures("one_torch_thread")]
 
 CHUNK = TINY_CHUNK
 

@@ -9,15 +9,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported (it
 import numpy as np
 import pytest
 
-from services.policy.runners.base import RUNNERS, PolicyInput, RunnerError, make_runner
-from services.policy.runners.scripted import Phase, ScriptedConfig, ScriptedRunner, parse_task
-from services.robot.backends.mujoco import MujocoBackend, MujocoConfig
-from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
-from services.robot.control import ControlLoop, Tick
-from services.robot.executor import ActionExecutor
-from services.robot.safety import SafetyLimits
-from services.robot.twin.scenario import Scenario
-from shared.messages import Header, ObjectPose, SceneState
+from vlacell.contracts.messages import Header, ObjectPose, SceneState
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
+from vlacell.contracts.scenario import Scenario
+from vlacell.policy.runners.base import RUNNERS, PolicyInput, RunnerError, make_runner
+from vlacell.policy.runners.scripted import Phase, ScriptedConfig, ScriptedRunner, parse_task
+from vlacell.robot.backends.mujoco import MujocoBackend, MujocoConfig
+from vlacell.robot.control import ControlLoop, Tick
+from vlacell.robot.executor import ActionExecutor
+from vlacell.robot.safety import SafetyLimits
 
 TASK = "Pick up the green cube and put it in the blue box."
 DOWN = (0.0, 1.0, 0.0, 0.0)  # TCP pointing down, xyzw

@@ -1,4 +1,5 @@
-"""The policy service in-process with real Zenoh on loopback: a tiny SmolVLA checkpoint as its runner."""
+"""The policy service in this process on the in-memory network: a tiny SmolVLA checkpoint (or the scripted expert)
+as its runner."""
 
 from __future__ import annotations
 
@@ -8,17 +9,16 @@ import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import httpx
 import numpy as np
 import pytest
 
-from services.policy.service import PolicyService
-from services.policy.settings import PolicySettings
-from services.robot.compat import REFERENCE_ACTION_NAMES
-from shared.bus import Bus, Publisher, Subscription
-from shared.http import create_app
-from shared.messages import (
+from tests.harness.inproc import in_process
+from tests.services.policy.constants import CHUNK as TINY_CHUNK
+from tests.services.policy.constants import TASK
+from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
@@ -32,13 +32,17 @@ from shared.messages import (
     RobotState,
     SceneState,
 )
-from shared.runtime import ServiceRuntime, running
-from shared.topics import topic
-from tests.conftest import connector, listener
-from tests.services.policy.conftest import CHUNK as TINY_CHUNK
-from tests.services.policy.tiny_models import TASK, TinyCheckpoint
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES
+from vlacell.contracts.topics import POLICY_ACTIONS, POLICY_OBSERVATIONS, topic
+from vlacell.core.bus import Bus, Publisher, Subscription
+from vlacell.policy.api import make_router
+from vlacell.policy.service import PolicyService
+from vlacell.policy.settings import PolicySettings
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240), pytest.mark.usefixtures("one_torch_thread")]
+if TYPE_CHECKING:
+    from tests.services.policy.tiny_models import TinyCheckpoint
+
+pytestmark = [pytest.mark.timeout(240)]
 
 CHUNK = TINY_CHUNK
 CAMERAS = ("top", "side", "wrist")
@@ -51,7 +55,7 @@ class Harness:
     bus: Bus
     service: PolicyService
     client: httpx.AsyncClient
-    pubs: dict[str, Publisher[ActionChunk]]
+    pubs: dict[str, Publisher[Any]]
     chunks: Subscription[ActionChunk]
     observations: Subscription[Observation]
 
@@ -79,8 +83,8 @@ class Harness:
         return stamp
 
     async def settle(self) -> None:
-        """Until the service's latest-wins subscriptions hold what was just published."""
-        await asyncio.sleep(0.2)
+        """Let the service's tasks see what was just published (its latest-wins inputs already hold it)."""
+        await asyncio.sleep(0.01)
 
     def request(self) -> None:
         pub = self.pubs["request"]
@@ -99,32 +103,22 @@ class Harness:
 
 
 @contextlib.asynccontextmanager
-async def make_harness(settings: PolicySettings, endpoint: str) -> AsyncIterator[Harness]:
+async def make_harness(settings: PolicySettings) -> AsyncIterator[Harness]:
     service = PolicyService(settings)
-    runtime = ServiceRuntime(service, settings)
-    app = create_app(runtime)
-    bus = Bus(connector(endpoint), cell=settings.cell, service="tester")
-    async with running(runtime):
-        await bus.open()
-        try:
-            await bus.wait_for_service("policy", timeout_s=10)
-            pubs = {name: bus.publisher(topic(key)) for name, key in (
-                ("frames", "camera.frames"), ("state", "robot.state"), ("request", "robot.chunk_request"),
-                ("episode", "episode.events"), ("scene", "sim.scene"))}  # fmt: skip
-            chunks = bus.subscribe(topic("policy.actions"))
-            observations = bus.subscribe(topic("policy.observations"), depth=8)
-            await asyncio.sleep(0.3)  # declarations propagate both ways
-            transport = httpx.ASGITransport(app=app)
-            async with httpx.AsyncClient(transport=transport, base_url="http://policy") as client:
-                yield Harness(bus, service, client, pubs, chunks, observations)
-        finally:
-            await bus.close()
+    async with in_process(service, settings, make_router(service)) as cell:
+        bus = cell.bus
+        pubs = {name: bus.publisher(topic(key)) for name, key in (
+            ("frames", "camera.frames"), ("state", "robot.state"), ("request", "robot.chunk_request"),
+            ("episode", "episode.events"), ("scene", "sim.scene"))}  # fmt: skip
+        chunks = bus.subscribe(POLICY_ACTIONS)
+        observations = bus.subscribe(POLICY_OBSERVATIONS, depth=8)
+        yield Harness(bus, service, cell.client, pubs, chunks, observations)
 
 
 @pytest.fixture
-async def harness(endpoint: str, cell: str, smolvla: TinyCheckpoint) -> AsyncIterator[Harness]:
-    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, policy_path=smolvla.path)
-    async with make_harness(settings, endpoint) as h:
+async def harness(cell: str, smolvla: TinyCheckpoint) -> AsyncIterator[Harness]:
+    settings = PolicySettings(cell=cell, http_port=0, policy_path=smolvla.path)
+    async with make_harness(settings) as h:
         yield h
 
 
@@ -137,6 +131,8 @@ def check_chunk(chunk: ActionChunk, stamp: int) -> None:
     assert steps.min() > 0 and steps.max() - steps.min() <= 1  # one step period apart, from the stamp on
 
 
+@pytest.mark.lerobot
+@pytest.mark.usefixtures("one_torch_thread")
 async def test_chunks_follow_the_episode_and_bad_observations_are_rejected(harness: Harness) -> None:
     harness.inputs()
     await harness.settle()
@@ -196,9 +192,9 @@ def test_policy_path_selects_a_lerobot_runner_with_the_mapping(tmp_path: Path) -
     assert PolicySettings().runner.type == "scripted" and PolicySettings().uses_scene
 
 
-async def test_the_scripted_expert_needs_the_scene(endpoint: str, cell: str) -> None:
-    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, retry_interval_ms=100)
-    async with make_harness(settings, endpoint) as harness:
+async def test_the_scripted_expert_needs_the_scene(cell: str) -> None:
+    settings = PolicySettings(cell=cell, http_port=0, retry_interval_ms=100)
+    async with make_harness(settings) as harness:
         first = harness.inputs()
         await harness.settle()
         harness.episode(EpisodeEventKind.STARTED)
@@ -218,12 +214,14 @@ async def test_the_scripted_expert_needs_the_scene(endpoint: str, cell: str) -> 
         assert chunk.action_names == REFERENCE_ACTION_NAMES
 
 
+@pytest.mark.lerobot
+@pytest.mark.usefixtures("one_torch_thread")
 async def test_a_tiny_act_checkpoint_serves_chunks_through_the_service(
-    endpoint: str, cell: str, act: TinyCheckpoint
+    cell: str, act: TinyCheckpoint
 ) -> None:
     """The same loading path for another policy type: ACT (15 fps, so steps 1/15 s apart)."""
-    settings = PolicySettings(cell=cell, bus=listener(endpoint), http_port=0, policy_path=act.path)
-    async with make_harness(settings, endpoint) as harness:
+    settings = PolicySettings(cell=cell, http_port=0, policy_path=act.path)
+    async with make_harness(settings) as harness:
         info = (await harness.client.get("/info")).json()
         assert info["runner"]["policy_type"] == "act"
         stamp = harness.inputs()

@@ -36,7 +36,6 @@ STATE_DIM = 7
 ACTION_DIM = 7
 #: (C, H, W) of the tiny models' image features: not square, so a transposed image would be caught.
 TINY_IMAGE_SHAPE = (3, 48, 64)
-TASK = "Pick up the green cube and put it in the blue box."
 
 #: The dimensions of SmolVLM2-500M-Video-Instruct (SigLIP 512 px / patch 16, SmolLM2 text model).
 SMOLVLM2_500M: dict[str, Any] = {

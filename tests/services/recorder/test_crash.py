@@ -10,19 +10,20 @@ from pathlib import Path
 import httpx
 import pytest
 
-from services.recorder.reader import is_complete, open_episode
-from shared.bus import Bus
-from shared.messages import ControlMode, RobotState
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import TOPICS, topic
 from tests.conftest import Processes, connector, wait_http
+from vlacell.contracts.messages import ControlMode, RobotState
+from vlacell.contracts.topics import TOPICS, topic
+from vlacell.core.bus import Bus
+from vlacell.mcap.reader import is_complete, open_episode
+from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 
 def recorder_args(cell: str, endpoint: str, port: int, directory: Path) -> list[str]:
-    return ["-m", "shared.cli", "recorder", "--cell", cell, "--bus.listen", endpoint, "--no-bus.multicast-scouting",
-            "--http-port", str(port), "--recordings-dir", str(directory), "--flush-interval-ms", "500"]  # fmt: skip
+    return ["-m", "vlacell.tools.cli", "recorder", "--cell", cell, "--bus.listen", endpoint,
+            "--no-bus.multicast-scouting", "--http-port", str(port), "--recordings-dir", str(directory),
+            "--flush-interval-ms", "500"]  # fmt: skip
 
 
 def state(pub: object, i: int) -> RobotState:

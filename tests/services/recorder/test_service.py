@@ -1,4 +1,4 @@
-"""The recorder service in-process on real Zenoh (loopback): the episode API, what lands in the file, errors."""
+"""The recorder service in this process on the in-memory network: the episode API, what lands in the file, errors."""
 
 from __future__ import annotations
 
@@ -19,18 +19,18 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from mcap.reader import make_reader
 
-from services.recorder.service import RecorderService
-from services.recorder.settings import RecorderSettings
-from services.recorder.writer import EpisodeWriter, WriteError
-from shared.bus import Bus, RawPublisher
-from shared.http import create_app
-from shared.messages import EpisodeEvent, EpisodeEventKind, Message, encode, encoding_of
-from shared.runtime import ServiceRuntime, running
-from shared.topics import TOPICS, topic
-from tests.conftest import connector, listener
-from tests.services.recorder.samples import frame_set, robot_state
+from tests.harness.inproc import in_process
+from tests.harness.samples import frame_set, robot_state
+from vlacell.contracts.messages import EpisodeEvent, EpisodeEventKind, Message, encode, encoding_of
+from vlacell.contracts.scenario import RandomScenario, ScenarioRequest
+from vlacell.contracts.topics import CAMERA_FRAMES, EPISODE_EVENTS, POLICY_ACTIONS, ROBOT_STATE, TOPICS
+from vlacell.core.bus import Bus, RawPublisher
+from vlacell.mcap.writer import EpisodeWriter, WriteError
+from vlacell.recorder.api import make_router
+from vlacell.recorder.service import RecorderService
+from vlacell.recorder.settings import RecorderSettings
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.timeout(120)]
 
 
 def wire(message: Message) -> tuple[bytes, str]:
@@ -49,34 +49,27 @@ class Harness:
 
 
 @contextlib.asynccontextmanager
-async def make_harness(settings: RecorderSettings, endpoint: str) -> AsyncIterator[Harness]:
+async def make_harness(settings: RecorderSettings) -> AsyncIterator[Harness]:
     service = RecorderService(settings)
-    runtime = ServiceRuntime(service, settings)
-    app = create_app(runtime)
-    bus = Bus(connector(endpoint), cell=settings.cell, service="tester")
-    async with running(runtime):
-        await bus.open()
-        try:
-            await bus.wait_for_service("recorder", timeout_s=10)
-            events = bus.subscribe(topic("episode.events"), depth=16)
-            raw = {
-                "state": bus.raw_publisher(TOPICS["robot.state"].key(settings.cell)),
-                "frames": bus.raw_publisher(TOPICS["camera.frames"].key(settings.cell)),
-                "junk": bus.raw_publisher(TOPICS["policy.actions"].key(settings.cell)),
-            }
-            await asyncio.sleep(0.3)  # declarations propagate both ways
-            transport = httpx.ASGITransport(app=app)
-            async with httpx.AsyncClient(transport=transport, base_url="http://recorder") as client:
-                yield Harness(bus, service, client, events, raw, settings.cell)
-        finally:
-            await bus.close()
+    async with in_process(service, settings, make_router(service)) as cell:
+        bus = cell.bus
+        events = bus.subscribe(EPISODE_EVENTS, depth=16)
+        raw = {
+            "state": bus.raw_publisher(ROBOT_STATE.key(settings.cell)),
+            "frames": bus.raw_publisher(CAMERA_FRAMES.key(settings.cell)),
+            "junk": bus.raw_publisher(POLICY_ACTIONS.key(settings.cell)),
+        }
+        yield Harness(bus, service, cell.client, events, raw, settings.cell)
+
+
+def recorder_settings(cell: str, directory: Path, **overrides: object) -> RecorderSettings:
+    values: dict[str, object] = {"tail_ms": 100, "flush_interval_ms": 100, **overrides}
+    return RecorderSettings(cell=cell, http_port=0, recordings_dir=directory, **values)  # type: ignore[arg-type]
 
 
 @pytest.fixture
-async def harness(endpoint: str, cell: str, tmp_path: Path) -> AsyncIterator[Harness]:
-    settings = RecorderSettings(cell=cell, bus=listener(endpoint), http_port=0, recordings_dir=tmp_path / "rec",
-                                tail_ms=100, flush_interval_ms=100)  # fmt: skip
-    async with make_harness(settings, endpoint) as h:
+async def harness(cell: str, tmp_path: Path) -> AsyncIterator[Harness]:
+    async with make_harness(recorder_settings(cell, tmp_path / "rec")) as h:
         yield h
 
 
@@ -89,7 +82,7 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
     assert episode["status"] == "recording" and episode["id"].startswith("ep-")
     started = (await asyncio.wait_for(harness.events.get(), 5)).message
     assert started.kind is EpisodeEventKind.STARTED and started.task == "pick the green cube"
-    assert json.loads(started.scenario_json) == {"random": {"seed": 4}}
+    assert started.scenario == ScenarioRequest(random=RandomScenario(seed=4))
     for i in range(10):
         harness.raw["state"].put(*wire(robot_state(seq=i, stamp_ns=1_000 + i)))
     harness.raw["frames"].put(*wire(frame_set()))
@@ -177,12 +170,8 @@ async def test_api_errors_are_404_409_422(harness: Harness) -> None:
     assert again.status_code == 409
 
 
-async def test_no_space_refuses_the_episode_and_the_service_stays_up(
-    endpoint: str, cell: str, tmp_path: Path
-) -> None:
-    settings = RecorderSettings(cell=cell, bus=listener(endpoint), http_port=0, recordings_dir=tmp_path / "rec",
-                                min_free_mb=10**12)  # fmt: skip
-    async with make_harness(settings, endpoint) as h:
+async def test_no_space_refuses_the_episode_and_the_service_stays_up(cell: str, tmp_path: Path) -> None:
+    async with make_harness(recorder_settings(cell, tmp_path / "rec", min_free_mb=10**12)) as h:
         response = await h.client.post("/episodes", json={"task": "x"})
         assert response.status_code == 507 and "MB free" in response.json()["detail"]
         listing = (await h.client.get("/episodes")).json()
@@ -191,15 +180,10 @@ async def test_no_space_refuses_the_episode_and_the_service_stays_up(
         assert (await h.client.get("/healthz")).status_code == 200
 
 
-async def test_an_unwritable_directory_makes_the_recorder_unready_not_dead(
-    endpoint: str, cell: str, tmp_path: Path
-) -> None:
+async def test_an_unwritable_directory_makes_the_recorder_unready_not_dead(cell: str, tmp_path: Path) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
-    settings = RecorderSettings(
-        cell=cell, bus=listener(endpoint), http_port=0, recordings_dir=blocker / "rec"
-    )
-    async with make_harness(settings, endpoint) as h:
+    async with make_harness(recorder_settings(cell, blocker / "rec")) as h:
         ready = await h.client.get("/readyz")
         assert ready.status_code == 503 and "recordings directory unusable" in ready.text
         response = await h.client.post("/episodes", json={"task": "x"})

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from services.robot import kinematics
-from shared.clock import ManualClock
+from vlacell.core.clock import ManualClock
+from vlacell.robot import kinematics
 
 START_Q = np.array([0.0, -1.2, 1.6, -1.97, -1.5708, 0.0])
 
@@ -77,7 +77,7 @@ class FakeControl:
         self.c.speedl_args.append((list(xd), acceleration, time))
         if self.c.protective:
             return False
-        self.c.twist = np.array(xd, dtype=np.float64)
+        self.c.twist = np.asarray(xd, dtype=np.float64).reshape(6)
         return True
 
     def speedStop(self, a: float = 10.0) -> bool:
@@ -102,7 +102,7 @@ class FakeReceive:
         return self.c.connected
 
     def getActualQ(self) -> list[float]:
-        return self.c.q.tolist()
+        return [float(v) for v in self.c.q]
 
     def getActualQd(self) -> list[float]:
         return self.c.qd.tolist()
@@ -115,7 +115,7 @@ class FakeReceive:
         return [*t[:3, 3].tolist(), *(axis * angle).tolist()]
 
     def getActualTCPSpeed(self) -> list[float]:
-        return (kinematics.jacobian(self.c.q, self.c.tcp) @ self.c.qd).tolist()
+        return [float(v) for v in kinematics.jacobian(self.c.q, self.c.tcp) @ self.c.qd]
 
     def isProtectiveStopped(self) -> bool:
         return self.c.protective

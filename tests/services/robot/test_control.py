@@ -7,14 +7,14 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from services.robot.backends.ur_rtde import UrRtdeBackend, UrRtdeConfig
-from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
-from services.robot.control import ControlLoop, Tick
-from services.robot.executor import ActionExecutor
-from services.robot.safety import SafetyLimits
-from shared.clock import ManualClock
-from shared.messages import ControlMode
 from tests.services.robot.fake_rtde import FakeControl, FakeController, FakeReceive
+from vlacell.contracts.messages import ControlMode
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
+from vlacell.core.clock import ManualClock
+from vlacell.robot.backends.ur_rtde import UrRtdeBackend, UrRtdeConfig
+from vlacell.robot.control import ControlLoop, Tick
+from vlacell.robot.executor import ActionExecutor
+from vlacell.robot.safety import SafetyLimits
 
 
 class Rig:
@@ -91,7 +91,7 @@ def test_watchdog_stops_the_arm_within_timeout_plus_one_period(rig: Rig) -> None
     last_command_ns = rig.ticks[-10].state.stamp_ns  # the tick that first applied the last command
     period_ns = int(rig.backend.control_period_s * 1e9)
     rig.run(200)  # commands cease
-    after = [t for t in rig.ticks[-200:]]
+    after = list(rig.ticks[-200:])
     first_stop = next(t for t in after if any("watchdog" in r for r in t.result.reasons))
     assert first_stop.state.stamp_ns - last_command_ns <= 100_000_000 + period_ns
     ramp_ns = int(0.25 / SafetyLimits().stop_linear_decel_mps2 * 1e9) + period_ns

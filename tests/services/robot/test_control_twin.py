@@ -11,12 +11,12 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from services.robot.backends.base import parse_backend_config
-from services.robot.backends.mujoco import MujocoBackend
-from services.robot.compat import REFERENCE_ACTION_NAMES, ActionMapping
-from services.robot.control import ControlLoop, Tick
-from services.robot.executor import ActionExecutor
-from services.robot.safety import SafetyLimits
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
+from vlacell.robot.backends.base import parse_backend_config
+from vlacell.robot.backends.mujoco import MujocoBackend
+from vlacell.robot.control import ControlLoop, Tick
+from vlacell.robot.executor import ActionExecutor
+from vlacell.robot.safety import SafetyLimits
 
 
 @pytest.fixture

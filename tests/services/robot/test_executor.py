@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
-from services.robot.executor import WEIGHTS, ActionExecutor, MergeStrategy
+from vlacell.robot.executor import WEIGHTS, ActionExecutor, MergeStrategy
 
 P = 33_333_333  # 30 Hz step period, ns
 
 
-def chunk(start_ns: int, n: int, value: float, dims: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def chunk(
+    start_ns: int, n: int, value: float, dims: int = 2
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     stamps = start_ns + np.arange(n, dtype=np.int64) * P
     return stamps, np.full((n, dims), value)
 
@@ -64,7 +69,7 @@ def test_unpaired_old_steps_inside_the_new_span_are_superseded() -> None:
     new_stamps = np.array([1, 3, 5], dtype=np.int64) * P  # a 15 Hz chunk over a 30 Hz queue
     result = ex.add_chunk(new_stamps, np.full((3, 2), 2.0), chunk_stamp_ns=2, now_ns=0)
     assert (result.merged, result.superseded) == (3, 4)  # old steps 0, 2, 4, 6 lie inside the new span
-    seen = []
+    seen: list[tuple[int, float]] = []
     for t in range(0, 11 * P, P):
         step = ex.due(t)
         if step is not None and (not seen or seen[-1][0] != step.stamp_ns):
@@ -100,6 +105,6 @@ def test_clear_preempts_everything() -> None:
         (np.zeros(0, np.int64), np.zeros((0, 1)), "needs"),
     ],
 )
-def test_bad_chunks_are_refused(stamps: np.ndarray, actions: np.ndarray, error: str) -> None:
+def test_bad_chunks_are_refused(stamps: NDArray[Any], actions: NDArray[Any], error: str) -> None:
     with pytest.raises(ValueError, match=error):
         ActionExecutor().add_chunk(stamps, actions, chunk_stamp_ns=0, now_ns=0)

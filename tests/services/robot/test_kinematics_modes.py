@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.robot import kinematics, modes
+from vlacell.robot import kinematics, modes
 
 Q = np.array([0.3, -1.2, 1.4, -1.8, -1.57, 0.2])
 TCP = np.array([0.0, 0.0, 0.15])

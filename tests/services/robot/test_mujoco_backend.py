@@ -9,15 +9,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported (it
 import numpy as np
 import pytest
 
-from services.robot.backends.base import (
+from vlacell.contracts.scenario import Scenario
+from vlacell.robot.backends.base import (
     BACKENDS,
     BackendError,
     RobotBackend,
     make_backend,
     parse_backend_config,
 )
-from services.robot.backends.mujoco import MujocoBackend, MujocoConfig
-from services.robot.twin.scenario import Scenario
+from vlacell.robot.backends.mujoco import MujocoBackend, MujocoConfig
 
 
 def test_the_interface_moves_the_twin() -> None:

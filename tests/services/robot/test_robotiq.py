@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from services.robot.backends.base import BackendError
-from services.robot.backends.robotiq import GripperError, ObjectStatus, RobotiqGripper
 from tests.services.robot.robotiq_server import RobotiqServer
+from vlacell.robot.backends.base import BackendError
+from vlacell.robot.backends.robotiq import GripperError, ObjectStatus, RobotiqGripper
 
 FAST: dict[str, Any] = {"activation_s": 0.02, "min_rate": 2550.0, "max_rate": 25500.0}
 STROKE = 0.025
@@ -88,7 +88,7 @@ def test_calibrated_range_and_stroke_are_honoured_and_clamped() -> None:
     ],
 )
 def test_invalid_configuration_raises_value_error(kwargs: dict[str, Any]) -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"\w"):  # each a different reason; that one is raised is the point
         RobotiqGripper(**kwargs)
 
 
@@ -264,7 +264,7 @@ def test_invalid_input_raises_value_error_and_sends_nothing(
     server: RobotiqServer, active: RobotiqGripper, call: Callable[[RobotiqGripper], object]
 ) -> None:
     before = server.commands
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"\w"):  # each a different reason; nothing sent is the point
         call(active)
     assert active.fault() == 0  # a round trip, so anything sent before it would be logged by now
     assert server.commands == [*before, "GET FLT"]

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.robot.safety import (
+from vlacell.robot.safety import (
     ACCEL_REASON_EPS,
     JOINT_DLS_DAMPING,
     Request,
@@ -137,7 +137,7 @@ def test_twist_is_a_read_only_float64_copy_and_compares_by_value() -> None:
     t = Twist(source, np.zeros(3))
     source[0] = 9
     assert t.linear_mps.dtype == np.float64 and t.linear_mps[0] == 1.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         t.linear_mps[0] = 5.0
     assert t == tw((1, 2, 3)) and t != tw((1, 2, 4)) and hash(t) == hash(tw((1, 2, 3)))
     assert Twist.zero() == tw()

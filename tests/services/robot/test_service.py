@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 from collections.abc import AsyncIterator
 from typing import Any
@@ -12,12 +11,22 @@ import httpx
 import numpy as np
 import pytest
 
-from services.robot.compat import REFERENCE_ACTION_NAMES
-from shared.bus import Bus, Subscription
-from shared.messages import ActionChunk, ControlMode, EpisodeEvent, EpisodeEventKind, RobotState, TwistCommand
-from shared.tools.buscheck import free_tcp_port
-from shared.topics import topic
 from tests.conftest import Processes, listener, wait_http
+from vlacell.contracts.messages import (
+    ActionChunk,
+    ControlMode,
+    EpisodeEvent,
+    EpisodeEventKind,
+    RobotState,
+    TwistCommand,
+    encode,
+    encoding_of,
+)
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES
+from vlacell.contracts.scenario import RandomScenario, ScenarioRequest
+from vlacell.contracts.topics import topic
+from vlacell.core.bus import Bus, Subscription
+from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -52,7 +61,7 @@ async def cell(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[
     await bus.open()
     port = free_tcp_port()
     proc, log = processes.start(
-        "-m", "shared.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
+        "-m", "vlacell.tools.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
         "--http-port", str(port), "--log-level", "INFO", name="robot",
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
@@ -164,7 +173,7 @@ async def test_episode_events_reset_the_twin_and_hold_the_arm(cell: Cell) -> Non
     events = cell.bus.publisher(topic("episode.events"))
     await asyncio.sleep(0.3)
     events.put(EpisodeEvent(header=events.header(), episode_id="ep-a", kind=EpisodeEventKind.STARTED, task="t",
-                            scenario_json=json.dumps({"random": {"seed": 11, "n_cubes": 2}})))  # fmt: skip
+                            scenario=ScenarioRequest(random=RandomScenario(seed=11, n_cubes=2))))  # fmt: skip
     for _ in range(50):
         scenario = (await cell.http("GET", "/scenario")).json()
         if scenario.get("seed") == 11:
@@ -176,9 +185,33 @@ async def test_episode_events_reset_the_twin_and_hold_the_arm(cell: Cell) -> Non
     await asyncio.sleep(0.5)
     state = await cell.latest()
     assert state.mode is ControlMode.HOLD and max(abs(v) for v in state.applied_linear_mps) < 1e-6
-    # a malformed scenario is refused by the twin; the robot keeps running on the current scene
-    events.put(EpisodeEvent(header=events.header(), episode_id="ep-b", kind=EpisodeEventKind.STARTED,
-                            scenario_json=json.dumps({"random": {"seed": 1, "cube_colors": ["purple"]}})))  # fmt: skip
-    await asyncio.sleep(0.5)
+    # a malformed scenario never reaches the twin (the event is rejected as it is decoded); the robot keeps
+    # running on the current scene
+    bad = ScenarioRequest.model_construct(
+        random=RandomScenario.model_construct(
+            seed=1,
+            n_cubes=1,
+            cube_colors=("purple",),  # type: ignore[arg-type]
+            box_color=None,
+            box_shape=None,
+            start_jitter_rad=0.1,
+        )
+    )
+    raw = cell.bus.raw_publisher(events.key)
+    poison = EpisodeEvent.model_construct(
+        header=events.header(),
+        episode_id="ep-b",
+        kind=EpisodeEventKind.STARTED,
+        task="",
+        outcome=None,
+        scenario=bad,
+    )
+    raw.put(encode(poison), encoding_of(EpisodeEvent))
+    for _ in range(50):
+        rejections = (await cell.http("GET", "/readyz")).json()["rejections"]
+        if rejections:
+            break
+        await asyncio.sleep(0.1)
+    assert "cube_colors" in next(iter(rejections.values()))["last"]
     assert (await cell.http("GET", "/scenario")).json()["seed"] == 11
     assert (await cell.http("GET", "/healthz")).status_code == 200

@@ -9,18 +9,18 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from services.robot import kinematics
-from services.robot.backends.base import BackendError, make_backend
-from services.robot.backends.ur_rtde import UrRtdeBackend, UrRtdeConfig
-from shared.clock import ManualClock
 from tests.services.robot.fake_rtde import FakeControl, FakeController, FakeReceive
 from tests.services.robot.robotiq_server import RobotiqServer
+from vlacell.core.clock import ManualClock
+from vlacell.robot import kinematics
+from vlacell.robot.backends.base import BackendError, make_backend
+from vlacell.robot.backends.ur_rtde import UrRtdeBackend, UrRtdeConfig
 
 
 def make(gripper: bool = False, **overrides: object) -> tuple[UrRtdeBackend, FakeController]:
     clock = ManualClock()
     controller = FakeController(clock)
-    config = UrRtdeConfig(host="ur.invalid", gripper_enabled=gripper, **overrides)  # type: ignore[arg-type]
+    config = UrRtdeConfig(host="ur.invalid", gripper_enabled=gripper, **overrides)
     backend = UrRtdeBackend(
         config,
         control_factory=lambda host, hz: FakeControl(controller),
@@ -108,7 +108,7 @@ def test_connection_failure_is_a_backend_error() -> None:
 
 def test_registry_builds_the_backend_and_rejects_unknown_names() -> None:
     assert isinstance(make_backend(UrRtdeConfig(host="x", gripper_enabled=False)), UrRtdeBackend)
-    from services.robot.backends.base import UnknownBackendError, parse_backend_config
+    from vlacell.robot.backends.base import UnknownBackendError, parse_backend_config
 
     with pytest.raises(UnknownBackendError, match=r"unknown robot backend 'kuka'.*mujoco.*ur_rtde"):
         parse_backend_config({"type": "kuka"})

@@ -14,11 +14,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from services.robot.twin import model as tm
-from services.robot.twin.model import TwinModelConfig, build_model
-from services.robot.twin.scenario import (
+from vlacell.contracts.scenario import (
     BOX_GEOMETRY,
     CUBE_AREA_M,
     DEFAULT_START_JOINTS_RAD,
@@ -27,6 +26,8 @@ from services.robot.twin.scenario import (
     CubeSpec,
     Scenario,
 )
+from vlacell.robot.twin import model as tm
+from vlacell.robot.twin.model import TwinModelConfig, build_model
 
 # UR10e standard DH parameters (m, rad)
 DH_D = (0.1807, 0.0, 0.0, 0.17415, 0.11985, 0.11655)
@@ -34,7 +35,7 @@ DH_A = (0.0, -0.6127, -0.57155, 0.0, 0.0, 0.0)
 DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
 
 
-def dh_flange(q: np.ndarray) -> np.ndarray:
+def dh_flange(q: NDArray[np.float64]) -> NDArray[np.float64]:
     """The UR10e flange (tool0) pose in the base frame from the published DH parameters."""
     pose = np.eye(4)
     for i in range(6):
@@ -215,7 +216,7 @@ def test_random_scenarios_respect_the_options_and_the_layout() -> None:
         (x0, x1), (y0, y1) = CUBE_AREA_M
         for c in s.cubes:
             assert x0 - 0.02 <= c.position_m[0] <= x1 + 0.02 and y0 - 0.02 <= c.position_m[1] <= y1 + 0.02
-        zones.add((round(s.box.position_m[0], 1), round(s.box.position_m[1], 1)))
+        zones.add((round(s.box.position_m[0] * 10), round(s.box.position_m[1] * 10)))
     assert len(zones) >= 8  # the box visits (nearly) all 9 zones
     fixed = Scenario.random(1, n_cubes=2, cube_colors=["orange", "gray"])
     assert [c.color for c in fixed.cubes] == ["orange", "gray"]

@@ -12,12 +12,13 @@ from collections.abc import Callable, Iterator
 import mujoco
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from services.robot.backends.base import BackendState
-from services.robot.twin.model import TwinModelConfig
-from services.robot.twin.scenario import Scenario
-from services.robot.twin.sim import TwinConfig, TwinError, TwinSim
+from vlacell.contracts.scenario import Scenario
+from vlacell.robot.backends.base import BackendState
+from vlacell.robot.twin.model import TwinModelConfig
+from vlacell.robot.twin.sim import TwinConfig, TwinError, TwinSim
 
 ZERO = np.zeros(3)
 
@@ -36,14 +37,16 @@ def sim(shared_sim: TwinSim) -> TwinSim:
     return shared_sim
 
 
-def rotation(state: BackendState) -> np.ndarray:
+def rotation(state: BackendState) -> NDArray[np.float64]:
     x, y, z, w = state.tcp_orientation_xyzw
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, np.array([w, x, y, z]))
     return mat.reshape(3, 3)
 
 
-def run(sim: TwinSim, seconds: float, linear: np.ndarray = ZERO, gripper: float | None = None) -> None:
+def run(
+    sim: TwinSim, seconds: float, linear: NDArray[np.float64] = ZERO, gripper: float | None = None
+) -> None:
     for _ in range(round(seconds / sim.config.control_period_s)):
         sim.step(linear, ZERO, gripper)
 

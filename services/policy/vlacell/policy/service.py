@@ -1,0 +1,305 @@
+"""The policy service: newest frame set + robot state (+ twin scene) -> runner -> ``policy.actions``.
+
+Inference runs while an episode runs (``episode.events``; or always, with ``run_without_episode``): once when
+the episode starts, on every ``robot.chunk_request``, and every ``retry_interval_ms`` until the episode's first
+chunk went out; a request whose observation was rejected is retried ``reject_retry_ms`` later with the next one.
+``added_latency_ms`` delays every chunk on purpose (rehearsing a slower model's timing). One worker task serves
+the requests one at a time (a request arriving during an inference is served right after it); ``runner.infer``
+runs on a worker thread, never on the event loop. An observation that is incomplete, stale (its oldest frame
+captured more than ``max_observation_age_ms`` before the newest robot state, both on the devices' clock, so the
+twin's simulated time works), missing a mapped camera, with a malformed image or a non-finite state is rejected:
+counted by reason, logged (rate-limited) and kept as the last rejection for ``/readyz`` and ``/info``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from vlacell.contracts.messages import (
+    ActionChunk,
+    ChunkRequest,
+    EpisodeEvent,
+    EpisodeEventKind,
+    FrameSet,
+    Observation,
+    PixelFormat,
+    RobotState,
+    SceneState,
+)
+from vlacell.contracts.topics import (
+    EPISODE_EVENTS,
+    POLICY_ACTIONS,
+    POLICY_OBSERVATIONS,
+    ROBOT_CHUNK_REQUEST,
+    topic,
+)
+from vlacell.core.bus import Publisher, Subscription
+from vlacell.core.logs import RateLimitedLog
+from vlacell.core.metrics import Metric
+from vlacell.core.runtime import Check, Service, ServiceRuntime, freshness
+from vlacell.policy.runners.base import PolicyInput, PolicyOutput, PolicyRunner, RunnerError, make_runner
+from vlacell.policy.settings import PolicySettings
+
+log = logging.getLogger(__name__)
+_EWMA_ALPHA = 0.2
+
+
+class Rejected(Exception):
+    """An observation that must not be used: ``reason`` is the counter label, the message the detail."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+class Latency:
+    """Last value and EWMA of a latency in milliseconds."""
+
+    def __init__(self) -> None:
+        self.last_ms: float | None = None
+        self.ewma_ms: float | None = None
+
+    def add(self, ms: float) -> None:
+        self.last_ms = ms
+        self.ewma_ms = ms if self.ewma_ms is None else (1 - _EWMA_ALPHA) * self.ewma_ms + _EWMA_ALPHA * ms
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {"last_ms": self.last_ms, "ewma_ms": self.ewma_ms}
+
+
+class PolicyService(Service):
+    """See the module docstring. ``runner`` may be injected (tests); by default it is built from settings."""
+
+    name = "policy"
+
+    def __init__(self, settings: PolicySettings, runner: PolicyRunner | None = None) -> None:
+        self.settings = settings
+        self.mapping = settings.runner_mapping()
+        self.runner = runner if runner is not None else make_runner(settings.runner)
+        self.loaded = False
+        self.episode_id: str | None = None
+        self.task = settings.default_task
+        self.enabled = settings.run_without_episode
+        self.generation = 0  # +1 per episode start / stop: a chunk of an older generation is discarded
+        self.chunks_in_generation = 0
+        self.chunks_published = self.requests = self.discarded = 0
+        self.rejections: Counter[str] = Counter()
+        self.last_rejection = ""
+        self._last_rejected: tuple[str, int | None] | None = None
+        self.latency = {"inference": Latency(), "observation_to_publish": Latency()}
+        self._wanted, self._busy = asyncio.Event(), False
+        self._runner_lock = asyncio.Lock()
+        self._warn = RateLimitedLog(log)
+        self._subs: dict[str, Subscription[Any]] = {}
+        self._pubs: dict[str, Publisher[Any]] = {}
+
+    async def start(self, runtime: ServiceRuntime) -> None:
+        try:
+            await asyncio.to_thread(self.runner.load)
+        except (RunnerError, ImportError, OSError) as exc:
+            raise RuntimeError(f"cannot load the {self.settings.runner.type} policy runner: {exc}") from exc
+        self.loaded = True
+        bus = runtime.bus
+        self._pubs = {
+            "actions": bus.publisher(POLICY_ACTIONS),
+            "observations": bus.publisher(POLICY_OBSERVATIONS),
+        }
+        for name in ("camera.frames", "robot.state", "sim.scene"):
+            self._subs[name] = bus.subscribe(topic(name))
+        runtime.consume(bus.subscribe(EPISODE_EVENTS), self._on_episode, "episode-events")
+        runtime.consume(bus.subscribe(ROBOT_CHUNK_REQUEST), self._on_request, "requests")
+        runtime.spawn(self._work(), "inference")
+        runtime.spawn(self._retry(), "retry")
+        if self.enabled:
+            self._wanted.set()
+
+    async def stop(self) -> None:
+        self.enabled = False
+        async with self._runner_lock:
+            await asyncio.to_thread(self.runner.close)
+
+    async def _on_episode(self, event: EpisodeEvent) -> None:
+        self.generation += 1
+        self.chunks_in_generation = 0
+        if event.kind is EpisodeEventKind.STARTED:
+            self.enabled = False
+            async with self._runner_lock:
+                await asyncio.to_thread(self.runner.reset)
+            self.episode_id, self.task = event.episode_id, event.task or self.settings.default_task
+            self.enabled = True
+            log.info("episode started", extra={"episode": event.episode_id, "task": self.task})
+            self._wanted.set()
+        elif event.episode_id == self.episode_id or self.episode_id is None:
+            self.episode_id, self.task = None, self.settings.default_task
+            self.enabled = self.settings.run_without_episode
+            log.info("episode stopped", extra={"episode": event.episode_id, "outcome": str(event.outcome)})
+
+    async def _on_request(self, _request: ChunkRequest) -> None:
+        self.requests += 1
+        if self.enabled:
+            self._wanted.set()
+
+    async def _retry(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.retry_interval_ms / 1000)
+            if self.enabled and self.chunks_in_generation == 0 and not self._busy:
+                self._wanted.set()
+
+    async def _work(self) -> None:
+        while True:
+            await self._wanted.wait()
+            self._wanted.clear()
+            if self.enabled:
+                self._busy = True
+                try:
+                    served = await self._serve()
+                finally:
+                    self._busy = False
+                if not served and self.enabled:
+                    # The request stands until a chunk goes out: try the next observation soon instead of
+                    # waiting for the robot to ask again (a transient gap in the frame sets costs one frame).
+                    await asyncio.sleep(self.settings.reject_retry_ms / 1000)
+                    self._wanted.set()
+
+    def _reject(self, reason: str, detail: str) -> None:
+        """Count and log a rejection, once per observation (retries of the same frame set are not recounted)."""
+        frames = self._subs["camera.frames"].latest if "camera.frames" in self._subs else None
+        key = (reason, frames.header.stamp_ns if frames is not None else None)
+        if key == self._last_rejected:
+            return
+        self._last_rejected = key
+        self.rejections[reason] += 1
+        self.last_rejection = f"{reason}: {detail}"[:500]
+        self._warn.warning(f"reject:{reason}", "observation rejected", reason=reason, detail=detail[:500])
+
+    def observe(self) -> tuple[PolicyInput, FrameSet, float]:
+        """The runner's input, its frame set and age (ms). Raises :class:`Rejected` with the reason."""
+        frames: FrameSet | None = self._subs["camera.frames"].latest
+        state: RobotState | None = self._subs["robot.state"].latest
+        if frames is None or state is None:
+            raise Rejected("no_input", f"no {'frame set' if frames is None else 'robot state'} received yet")
+        if not frames.complete:
+            raise Rejected("incomplete", f"frame set incomplete: {frames.missing}")
+        # The observation's time is its oldest capture, on the cameras' clock (the twin's simulated time for
+        # its cameras, like the robot state's; wall clock on a real cell), not the frame set's tick time.
+        stamp_ns = min((f.header.stamp_ns for f in frames.frames), default=frames.header.stamp_ns)
+        age_ms = (state.header.stamp_ns - stamp_ns) / 1e6
+        bound = self.settings.max_observation_age_ms
+        if age_ms > bound:
+            raise Rejected("stale", f"frame set {age_ms:.0f} ms old (bound {bound})")
+        if -age_ms > bound:  # the newest robot state predates the frames: the state stream stalled
+            raise Rejected(
+                "stale_state", f"robot state {-age_ms:.0f} ms older than the frames (bound {bound})"
+            )
+        by_camera = {f.camera: f for f in frames.frames}
+        images: dict[str, np.ndarray[Any, np.dtype[np.uint8]]] = {}
+        cameras = self.mapping.cameras if not self.settings.uses_scene else {c: c for c in by_camera}
+        for camera, key in cameras.items():
+            frame = by_camera.get(camera)
+            if frame is None:
+                raise Rejected("missing_camera", f"camera {camera!r} ({key}) is not in the frame set")
+            pixels = frame.pixels
+            if frame.pixel_format is not PixelFormat.RGB8 or pixels is None:
+                raise Rejected(
+                    "bad_image", f"camera {camera!r}: {frame.pixel_format} frames are not supported"
+                )
+            if pixels.dtype != np.uint8 or pixels.ndim != 3 or pixels.shape[2] != 3:
+                raise Rejected(
+                    "bad_image", f"camera {camera!r}: {pixels.dtype} {pixels.shape}, want uint8 HxWx3"
+                )
+            images[key] = pixels
+        vector = self.mapping.compose_state(state)
+        if not bool(np.isfinite(vector).all()):
+            raise Rejected("bad_state", f"state has non-finite values: {vector.tolist()}")
+        scene: SceneState | None = self._subs["sim.scene"].latest
+        if self.settings.uses_scene and scene is None:
+            raise Rejected("no_scene", "the scripted expert needs sim.scene, none received yet")
+        policy_input = PolicyInput(images=images, state=vector, task=self.task, stamp_ns=stamp_ns,
+                                   scene=scene, gripper_position_m=state.gripper_position_m)  # fmt: skip
+        return policy_input, frames, max(0.0, age_ms)
+
+    async def _serve(self) -> bool:
+        """One inference from the newest observation; False when it was rejected or failed (no chunk)."""
+        started = time.perf_counter()
+        generation = self.generation
+        try:
+            policy_input, frames, age_ms = self.observe()
+            async with self._runner_lock:
+                t0 = time.perf_counter()
+                output = await asyncio.to_thread(self.runner.infer, policy_input)
+                if self.settings.added_latency_ms:
+                    await asyncio.sleep(self.settings.added_latency_ms / 1000)
+                self.latency["inference"].add((time.perf_counter() - t0) * 1000)
+        except Rejected as exc:
+            self._reject(exc.reason, str(exc))
+            return False
+        except RunnerError as exc:
+            self._reject("inference_failed", str(exc))
+            return False
+        if not self.enabled or generation != self.generation:
+            self.discarded += 1
+            return True
+        self._publish(policy_input, frames, output)
+        self.latency["observation_to_publish"].add(age_ms + (time.perf_counter() - started) * 1000)
+        return True
+
+    def _publish(self, policy_input: PolicyInput, frames: FrameSet, output: PolicyOutput) -> None:
+        stamp = policy_input.stamp_ns
+        period_ns = round(output.step_period_s * 1e9)
+        steps = np.arange(1, output.actions.shape[0] + 1, dtype=np.int64)
+        actions = self._pubs["actions"]
+        actions.put(ActionChunk(header=actions.header(), observation_stamp_ns=stamp,
+                                action_names=output.action_names, target_stamps_ns=stamp + steps * period_ns,
+                                actions=np.ascontiguousarray(output.actions, dtype=np.float32)))  # fmt: skip
+        observations = self._pubs["observations"]
+        state_names = self.mapping.state
+        observations.put(Observation(header=observations.header(stamp_ns=stamp), frames=frames,
+                                     state_names=state_names, state=policy_input.state,
+                                     task=policy_input.task))  # fmt: skip
+        self.chunks_published += 1
+        self.chunks_in_generation += 1
+
+    # -- health ---------------------------------------------------------------------------------------
+
+    def checks(self, now_monotonic_ns: int) -> list[Check]:
+        checks = [Check("runner", self.loaded, "loaded" if self.loaded else "not loaded")]
+        if self.enabled:
+            bound = self.settings.max_observation_age_ms
+            checks += [
+                freshness(self._subs[name], bound, now_monotonic_ns)
+                for name in ("camera.frames", "robot.state")
+            ]
+        checks.append(Check("last rejection", True, self.last_rejection or "none"))
+        return checks
+
+    def metrics(self) -> list[Metric]:
+        chunks = Metric("vlacell_policy_chunks_total", "counter", "action chunks published")
+        requests = Metric("vlacell_policy_requests_total", "counter", "chunk requests received")
+        rejected = Metric("vlacell_policy_rejections_total", "counter", "observations rejected, by reason")
+        latency = Metric("vlacell_policy_latency_ms", "gauge", "inference and observation-to-publish latency")
+        chunks.add(self.chunks_published)
+        requests.add(self.requests)
+        for reason, count in sorted(self.rejections.items()):
+            rejected.add(count, reason=reason)
+        for what, value in self.latency.items():
+            for stat, ms in value.as_dict().items():
+                if ms is not None:
+                    latency.add(ms, what=what, stat=stat.removesuffix("_ms"))
+        return [chunks, requests, rejected, latency]
+
+    def info(self) -> dict[str, Any]:
+        """``GET /info``: the runner's description, latencies, the last rejection, the episode state."""
+        return {
+            "runner": self.runner.info(),
+            "latency": {what: value.as_dict() for what, value in self.latency.items()},
+            "chunks_published": self.chunks_published,
+            "rejections": dict(self.rejections),
+            "last_rejection": self.last_rejection,
+            "episode": {"id": self.episode_id, "task": self.task, "inference_enabled": self.enabled},
+        }

@@ -1,0 +1,366 @@
+"""The robot service: bus wiring around the control loop.
+
+Subscribes to the command topics and the policy's action chunks (event loop), hands them to the control
+thread through its mailbox, and publishes from the control thread after every tick: ``robot.state`` (what was
+actually applied), ``robot.chunk_request`` when the executor's queue runs low, and in the twin the camera device
+streams, ``sim.scene`` and ``sim.task`` at their own rates on the simulated clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from vlacell.contracts.messages import (
+    ActionChunk,
+    CameraFrame,
+    ChunkRequest,
+    EpisodeEvent,
+    EpisodeEventKind,
+    GripperCommand,
+    JointCommand,
+    ObjectPose,
+    PixelFormat,
+    PoseCommand,
+    RobotState,
+    SceneState,
+    TaskStatus,
+    TwistCommand,
+)
+from vlacell.contracts.scenario import Scenario
+from vlacell.contracts.topics import (
+    CAMERA_DEVICE,
+    EPISODE_EVENTS,
+    POLICY_ACTIONS,
+    ROBOT_CHUNK_REQUEST,
+    ROBOT_GRIPPER,
+    ROBOT_JOINT,
+    ROBOT_POSE,
+    ROBOT_STATE,
+    ROBOT_TWIST,
+    SIM_SCENE,
+    SIM_TASK,
+)
+from vlacell.core.bus import Publisher
+from vlacell.core.metrics import Metric
+from vlacell.core.runtime import Check, Service, ServiceRuntime
+from vlacell.robot.backends.base import RobotBackend, make_backend
+from vlacell.robot.control import ControlLoop, Tick
+from vlacell.robot.executor import ActionExecutor
+from vlacell.robot.settings import RobotSettings
+
+log = logging.getLogger(__name__)
+
+
+@runtime_checkable
+class SimulatedCell(Protocol):
+    """What a simulated backend offers beyond :class:`RobotBackend` (the MuJoCo twin)."""
+
+    camera_names: tuple[str, ...]
+
+    def render(self, camera: str) -> np.ndarray[Any, Any]: ...
+
+    def scene_objects(self) -> list[ObjectPose]: ...
+
+    def task_signals(self) -> tuple[dict[str, bool], dict[str, bool]]: ...
+
+    def reset_scenario(self, scenario: Scenario | None) -> Scenario: ...
+
+    @property
+    def scenario(self) -> Scenario: ...
+
+    @property
+    def scenario_seed(self) -> int | None: ...
+
+
+def _vec3(a: Any) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+class RobotService(Service):
+    """See the module docstring. ``backend`` may be injected (tests); by default it is built from settings."""
+
+    name = "robot"
+
+    def __init__(self, settings: RobotSettings, backend: RobotBackend | None = None) -> None:
+        self.settings = settings
+        self.backend = backend if backend is not None else make_backend(settings.backend)
+        self.executor = ActionExecutor(settings.merge_strategy, settings.chunk_request_threshold)
+        self.loop: ControlLoop | None = None
+        self.latest: RobotState | None = None
+        self._pubs: dict[str, Publisher[Any]] = {}
+        self._camera_pubs: dict[str, Publisher[CameraFrame]] = {}
+        self._next_camera_ns: dict[str, int] = {}
+        self._next_scene_ns = 0
+        self._last_request_ns = 0
+        self._last_chunk_seen = 0
+        self.chunks_received = 0
+        self.frames_published = 0
+        self.episode_resets = 0
+        self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
+        self._fresh_after_ns: int | None = None
+
+    @property
+    def sim(self) -> SimulatedCell | None:
+        """The twin's extras, or None on a real robot."""
+        return self.backend if isinstance(self.backend, SimulatedCell) else None
+
+    async def start(self, runtime: ServiceRuntime) -> None:
+        bus = runtime.bus
+        await asyncio.to_thread(self.backend.connect)
+        self._pubs = {
+            "state": bus.publisher(ROBOT_STATE),
+            "request": bus.publisher(ROBOT_CHUNK_REQUEST),
+        }
+        if self.sim is not None:
+            self._pubs["scene"] = bus.publisher(SIM_SCENE)
+            self._pubs["task"] = bus.publisher(SIM_TASK)
+            unknown = set(self.settings.camera_rates_hz) - set(self.sim.camera_names)
+            if unknown:
+                raise ValueError(f"camera_rates_hz names unknown cameras {sorted(unknown)} "
+                                 f"(the twin has {', '.join(self.sim.camera_names)})")  # fmt: skip
+            if self.settings.publish_cameras:
+                self._camera_pubs = {
+                    name: bus.publisher(CAMERA_DEVICE, camera=name) for name in self.sim.camera_names
+                }
+        self.loop = ControlLoop(
+            self.backend,
+            self.settings.limits,
+            self.executor,
+            self.settings.action_mapping,
+            self._on_tick,
+            action_names=self.settings.action_names,
+            realtime=self.settings.realtime,
+            clock=runtime.clock,
+        )
+        self.loop.start()
+        runtime.consume(bus.subscribe(ROBOT_TWIST), self._on_twist, "consume-robot.twist")
+        runtime.consume(bus.subscribe(ROBOT_POSE), self._on_pose, "consume-robot.pose")
+        runtime.consume(bus.subscribe(ROBOT_JOINT), self._on_joint, "consume-robot.joint")
+        runtime.consume(bus.subscribe(ROBOT_GRIPPER), self._on_gripper, "consume-robot.gripper")
+        runtime.consume(bus.subscribe(POLICY_ACTIONS), self._on_chunk, "consume-policy.actions")
+        runtime.consume(bus.subscribe(EPISODE_EVENTS), self._on_episode, "episode-events")
+
+    async def stop(self) -> None:
+        if self.loop is not None:
+            await asyncio.to_thread(self.loop.stop)  # the control thread closes the backend as it exits
+        else:
+            await asyncio.to_thread(self.backend.close)
+
+    # -- commands (event loop) -------------------------------------------------------------------------
+
+    def _box(self) -> Any:
+        assert self.loop is not None
+        return self.loop.mailbox
+
+    def _on_twist(self, cmd: TwistCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
+        box = self._box()
+        with box.lock:
+            box.twist = (
+                np.array(cmd.linear_mps),
+                np.array(cmd.angular_radps),
+                cmd.gripper_position_m,
+                cmd.timeout_ms,
+            )
+
+    def _on_pose(self, cmd: PoseCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
+        box = self._box()
+        with box.lock:
+            box.pose = (np.array(cmd.position_m), np.array(cmd.orientation_xyzw), cmd.max_linear_speed_mps,
+                        cmd.max_angular_speed_radps)  # fmt: skip
+
+    def _on_joint(self, cmd: JointCommand) -> None:
+        self._fresh_after_ns = None  # teleop takes over: stop asking the policy
+        box = self._box()
+        with box.lock:
+            box.joint = (np.array(cmd.positions_rad), cmd.max_joint_speed_radps)
+
+    def _on_gripper(self, cmd: GripperCommand) -> None:
+        box = self._box()
+        with box.lock:
+            box.gripper = cmd.position_m
+
+    async def _on_episode(self, event: EpisodeEvent) -> None:
+        """Hold on every episode start and stop; on a start with a scenario, reset the twin's scene to it.
+
+        A scenario the twin refuses (or a real robot asked for one) is logged as an error and the episode runs
+        on the current scene: the recorder validated the body's shape, the twin validates its content."""
+        box = self._box()
+        # Emptied here, on the loop, in order with the chunks it adds: a chunk of the new episode that follows
+        # is kept (the control thread only drops the teleop targets).
+        dropped = self.executor.clear()
+        with box.lock:
+            box.chunk_mode = False
+            box.hold = True
+        log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind),
+                                                  "steps_dropped": dropped})  # fmt: skip
+        self._fresh_after_ns = None
+        if event.kind is not EpisodeEventKind.STARTED or event.scenario is None:
+            return
+        sim = self.sim
+        if sim is None:
+            log.error(
+                "episode asks for a scenario but this robot is not the twin",
+                extra={"episode": event.episode_id},
+            )
+            return
+        try:
+            scenario = event.scenario.resolve()
+
+            def reset(backend: RobotBackend) -> int:
+                """Control thread: reset the scene; the backend's clock right after it (ns)."""
+                sim.reset_scenario(scenario)
+                return backend.read_state().stamp_ns
+
+            future = box.run_on_control_thread(reset)
+            reset_stamp_ns = await asyncio.wait_for(asyncio.wrap_future(future), 10.0)
+            # Chunks computed from frames of the old scene are refused; ask for one from the new scene.
+            self.executor.clear()
+            with box.lock:
+                box.chunk_mode = False
+            self._fresh_after_ns = reset_stamp_ns
+            self.episode_resets += 1
+            log.info(
+                "twin reset for the episode", extra={"episode": event.episode_id, "seed": sim.scenario_seed}
+            )
+        except (ValueError, TypeError, AttributeError, TimeoutError) as exc:
+            log.error(
+                "episode scenario refused", extra={"episode": event.episode_id, "error": str(exc)[:500]}
+            )
+
+    def _on_chunk(self, chunk: ActionChunk) -> None:
+        fresh_after = self._fresh_after_ns
+        if fresh_after is not None:
+            if chunk.observation_stamp_ns < fresh_after:
+                self.stale_chunks += 1
+                log.info(
+                    "chunk from before the scene reset refused",
+                    extra={"observation_ns": chunk.observation_stamp_ns},
+                )
+                return
+            self._fresh_after_ns = None
+        if chunk.action_names != self.settings.action_names:
+            log.warning("chunk with unexpected action names rejected",
+                        extra={"names": chunk.action_names, "expected": self.settings.action_names})  # fmt: skip
+            return
+        assert self.loop is not None
+        # Steps are timed on the backend's clock (the twin's simulated time tracks wall time in realtime mode).
+        now = self.latest.header.stamp_ns if self.latest is not None else chunk.observation_stamp_ns
+        result = self.executor.add_chunk(
+            chunk.target_stamps_ns, chunk.actions, chunk.observation_stamp_ns, now
+        )
+        self.chunks_received += 1
+        if result.dropped_past:
+            log.info("chunk steps already past dropped", extra={"dropped": result.dropped_past})
+        box = self._box()
+        with box.lock:
+            box.chunk_mode = True
+
+    # -- publishing (control thread) -------------------------------------------------------------------
+
+    def _on_tick(self, tick: Tick) -> None:
+        state, result = tick.state, tick.result
+        pub = self._pubs["state"]
+        msg = RobotState(
+            header=pub.header(stamp_ns=state.stamp_ns, frame_id="base"),
+            joint_positions_rad=tuple(float(v) for v in state.joint_positions_rad),
+            joint_velocities_radps=tuple(float(v) for v in state.joint_velocities_radps),
+            tcp_position_m=_vec3(state.tcp_position_m),
+            tcp_orientation_xyzw=tuple(float(v) for v in state.tcp_orientation_xyzw),
+            tcp_linear_mps=_vec3(state.tcp_linear_mps),
+            tcp_angular_radps=_vec3(state.tcp_angular_radps),
+            gripper_position_m=max(0.0, float(state.gripper_position_m)),
+            mode=tick.mode,
+            applied_linear_mps=_vec3(result.twist.linear_mps),
+            applied_angular_radps=_vec3(result.twist.angular_radps),
+            applied_gripper_position_m=result.gripper_position_m,
+            estop_latched=result.state.estop_reason is not None,
+            protective_stop=state.protective_stop,
+            safety_reasons=tick.extra_reasons + result.reasons,
+            applied_observation_stamp_ns=tick.observation_stamp_ns,
+        )
+        pub.put(msg)
+        self.latest = msg
+        now = state.stamp_ns
+        self._maybe_request_chunk(now)
+        sim = self.sim
+        if sim is None:
+            return
+        for name, cam_pub in self._camera_pubs.items():
+            if now >= self._next_camera_ns.get(name, 0):
+                rate = self.settings.camera_rates_hz.get(name, self.settings.camera_rate_hz)
+                self._next_camera_ns[name] = now + int(1e9 / rate)
+                pixels = sim.render(name)
+                height, width = pixels.shape[:2]
+                cam_pub.put(CameraFrame(header=cam_pub.header(stamp_ns=now, frame_id=name), camera=name,
+                                        width_px=width, height_px=height, pixel_format=PixelFormat.RGB8,
+                                        pixels=pixels))  # fmt: skip
+                self.frames_published += 1
+        if now >= self._next_scene_ns:
+            self._next_scene_ns = now + int(1e9 / self.settings.scene_rate_hz)
+            scene_pub, task_pub = self._pubs["scene"], self._pubs["task"]
+            scene_pub.put(SceneState(header=scene_pub.header(stamp_ns=now, frame_id="base"),
+                                     objects=tuple(sim.scene_objects()),
+                                     scenario_seed=sim.scenario_seed))  # fmt: skip
+            grasped, in_box = sim.task_signals()
+            task_pub.put(TaskStatus(header=task_pub.header(stamp_ns=now), grasped=grasped, in_box=in_box))
+
+    def _maybe_request_chunk(self, now: int) -> None:
+        assert self.loop is not None
+        waiting_fresh = self._fresh_after_ns is not None  # after a reset: ask until a post-reset chunk came
+        if not waiting_fresh and (self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now)):
+            return
+        new_chunk = self.chunks_received != self._last_chunk_seen
+        if (
+            not new_chunk
+            and now - self._last_request_ns < self.settings.chunk_request_interval_ms * 1_000_000
+        ):
+            return
+        self._last_chunk_seen = self.chunks_received
+        self._last_request_ns = now
+        pub = self._pubs["request"]
+        pub.put(ChunkRequest(header=pub.header(stamp_ns=now), remaining_steps=self.executor.remaining_steps(now),
+                             remaining_s=self.executor.remaining_s(now),
+                             last_chunk_stamp_ns=self.executor.current_chunk_stamp_ns()))  # fmt: skip
+
+    # -- health ---------------------------------------------------------------------------------------
+
+    def checks(self, now_monotonic_ns: int) -> list[Check]:
+        loop = self.loop
+        if loop is None:
+            return [Check("control", False, "not started")]
+        if loop.error:
+            return [Check("control", False, loop.error)]
+        period_ns = self.backend.control_period_s * 1e9
+        age_ns = now_monotonic_ns - loop.last_tick_monotonic_ns
+        fresh = loop.ticks > 0 and age_ns < self.settings.tick_stale_periods * max(period_ns, 1e6)
+        checks = [Check("control", fresh, f"{loop.ticks} ticks, last {age_ns / 1e6:.0f} ms ago")]
+        estop = loop.estop_reason
+        checks.append(Check("estop", estop is None, f"latched: {estop}" if estop else "clear"))
+        return checks
+
+    def metrics(self) -> list[Metric]:
+        ticks = Metric("vlacell_robot_ticks_total", "counter", "control ticks run")
+        chunks = Metric("vlacell_robot_chunks_total", "counter", "action chunks received")
+        late = Metric(
+            "vlacell_robot_steps_dropped_total", "counter", "chunk steps whose time passed unapplied"
+        )
+        frames = Metric("vlacell_robot_frames_total", "counter", "twin camera frames published")
+        chunk_ticks = Metric("vlacell_robot_chunk_ticks_total", "counter", "control ticks in chunk mode")
+        starved = Metric(
+            "vlacell_robot_starved_ticks_total", "counter", "chunk-mode ticks with no action step due"
+        )
+        applied = Metric("vlacell_robot_steps_applied_total", "counter", "chunk steps that became current")
+        ticks.add(self.loop.ticks if self.loop else 0)
+        chunk_ticks.add(self.loop.chunk_ticks if self.loop else 0)
+        starved.add(self.loop.starved_ticks if self.loop else 0)
+        applied.add(self.executor.applied)
+        chunks.add(self.chunks_received)
+        late.add(self.executor.dropped_late)
+        frames.add(self.frames_published)
+        return [ticks, chunks, late, frames, chunk_ticks, starved, applied]

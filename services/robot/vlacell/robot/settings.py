@@ -1,0 +1,54 @@
+"""Settings of the robot service (environment prefix ``VLACELL_ROBOT_``; ``vlacell robot --help`` lists all).
+
+The backend is chosen by ``backend.type`` (``mujoco`` default, ``ur_rtde`` for a real UR); its own fields sit
+beside it: ``VLACELL_ROBOT_BACKEND__TYPE=ur_rtde VLACELL_ROBOT_BACKEND__HOST=192.168.1.10``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BeforeValidator, Field, field_validator
+from pydantic_settings import SettingsConfigDict
+
+from vlacell.contracts.ports import HTTP_PORTS
+from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
+from vlacell.core.settings import ServiceSettings
+from vlacell.robot.backends.base import BackendConfig, parse_backend_config
+from vlacell.robot.executor import MergeStrategy
+from vlacell.robot.safety import SafetyLimits
+
+
+class RobotSettings(ServiceSettings):
+    """Everything the robot service reads at start."""
+
+    model_config = SettingsConfigDict(env_prefix="VLACELL_ROBOT_")
+
+    http_port: int = HTTP_PORTS["robot"]
+    backend: Annotated[BackendConfig, BeforeValidator(parse_backend_config)] = Field(
+        default_factory=lambda: parse_backend_config({"type": "mujoco"})
+    )
+    limits: SafetyLimits = SafetyLimits()
+    action_names: tuple[str, ...] = REFERENCE_ACTION_NAMES
+    action_mapping: ActionMapping = ActionMapping()
+    merge_strategy: MergeStrategy = MergeStrategy.WEIGHTED_AVERAGE
+    chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+    chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
+    realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
+    camera_rate_hz: float = Field(default=30.0, gt=0.0, le=120.0, description="twin camera device streams")
+    camera_rates_hz: dict[str, float] = Field(
+        default_factory=dict, description='per-camera override of camera_rate_hz, e.g. {"wrist": 15}'
+    )
+    publish_cameras: bool = True
+    scene_rate_hz: float = Field(default=10.0, gt=0.0, description="twin ground truth and task signals")
+    tick_stale_periods: int = Field(
+        default=25, gt=0, description="/readyz fails after this many missed ticks"
+    )
+
+    @field_validator("camera_rates_hz")
+    @classmethod
+    def _check_rates(cls, value: dict[str, float]) -> dict[str, float]:
+        bad = {name: rate for name, rate in value.items() if not 0.0 < rate <= 120.0}
+        if bad:
+            raise ValueError(f"camera rates must be in (0, 120] Hz, got {bad}")
+        return value

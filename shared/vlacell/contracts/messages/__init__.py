@@ -1,0 +1,76 @@
+"""Wire messages of the cell: frozen pydantic models with a common header and a versioned schema name.
+
+Importing this package registers every message class, so :func:`vlacell.contracts.messages.codec.decode` can read
+anything the cell publishes.
+"""
+
+from vlacell.contracts.messages.base import (
+    ArraySpec,
+    Header,
+    Message,
+    NDArray,
+    SchemaError,
+    array,
+    lookup,
+    register,
+    registered,
+)
+from vlacell.contracts.messages.camera import CameraFrame, FrameSet, PixelFormat
+from vlacell.contracts.messages.codec import (
+    DecodeError,
+    decode,
+    decode_as,
+    encode,
+    encoding_of,
+    parse_encoding,
+)
+from vlacell.contracts.messages.diag import Ping
+from vlacell.contracts.messages.episode import EpisodeEvent, EpisodeEventKind, Outcome
+from vlacell.contracts.messages.policy import ActionChunk, Observation
+from vlacell.contracts.messages.robot import (
+    ChunkRequest,
+    ControlMode,
+    GripperCommand,
+    JointCommand,
+    PoseCommand,
+    RobotState,
+    TwistCommand,
+)
+from vlacell.contracts.messages.sim import ObjectPose, SceneState, TaskStatus
+
+__all__ = [
+    "ActionChunk",
+    "ArraySpec",
+    "CameraFrame",
+    "ChunkRequest",
+    "ControlMode",
+    "DecodeError",
+    "EpisodeEvent",
+    "EpisodeEventKind",
+    "FrameSet",
+    "GripperCommand",
+    "Header",
+    "JointCommand",
+    "Message",
+    "NDArray",
+    "ObjectPose",
+    "Observation",
+    "Outcome",
+    "Ping",
+    "PixelFormat",
+    "PoseCommand",
+    "RobotState",
+    "SceneState",
+    "SchemaError",
+    "TaskStatus",
+    "TwistCommand",
+    "array",
+    "decode",
+    "decode_as",
+    "encode",
+    "encoding_of",
+    "lookup",
+    "parse_encoding",
+    "register",
+    "registered",
+]

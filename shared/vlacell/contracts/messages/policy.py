@@ -1,0 +1,71 @@
+"""Policy messages: action chunks."""
+
+from __future__ import annotations
+
+from typing import Self
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from vlacell.contracts.messages.base import Message, array, register
+from vlacell.contracts.messages.camera import FrameSet
+
+
+@register
+class ActionChunk(Message):
+    """A sequence of actions computed from one observation.
+
+    - ``observation_stamp_ns``: the stamp of the observation the chunk was computed from (the capture time of
+      its oldest camera frame, on the devices' clock: the robot schedules the steps on that clock).
+    - ``target_stamps_ns``: int64 ``(T,)``, when each step should be applied (ns since the epoch).
+    - ``actions``: float32 ``(T, D)``, in the units named by ``action_names`` (``D`` entries).
+    """
+
+    SCHEMA = "vlacell.policy.ActionChunk"
+    VERSION = 1
+
+    observation_stamp_ns: int = Field(ge=0)
+    action_names: tuple[str, ...] = Field(min_length=1)
+    target_stamps_ns: array(dtype="int64", shape=(None,))  # type: ignore[valid-type]
+    actions: array(dtype="float32", shape=(None, None))  # type: ignore[valid-type]
+
+    @model_validator(mode="after")
+    def _check_shapes(self) -> Self:
+        steps, dims = self.actions.shape
+        if steps == 0 or self.target_stamps_ns.shape != (steps,):
+            raise ValueError(
+                f"{steps} action steps need as many target stamps, got {self.target_stamps_ns.shape}"
+            )
+        if dims != len(self.action_names):
+            raise ValueError(f"actions have {dims} dimensions but {len(self.action_names)} names")
+        if not bool((self.target_stamps_ns[1:] > self.target_stamps_ns[:-1]).all()):
+            raise ValueError("target_stamps_ns must be strictly increasing")
+        if not bool(np.isfinite(self.actions).all()):
+            raise ValueError("actions must be finite")
+        return self
+
+
+@register
+class Observation(Message):
+    """One observation exactly as a policy consumes it: the camera images, the state vector, the task.
+
+    ``header.stamp_ns`` is the capture time of the oldest of its frames (the chunk's ``observation_stamp_ns``).
+    ``state`` is float32 ``(S,)``
+    with one name per entry in ``state_names`` (the reference model: TCP xyz + quaternion xyzw).
+    """
+
+    SCHEMA = "vlacell.policy.Observation"
+    VERSION = 1
+
+    frames: FrameSet
+    state_names: tuple[str, ...]
+    state: array(dtype="float32", shape=(None,))  # type: ignore[valid-type]
+    task: str = Field(default="", max_length=1000)
+
+    @model_validator(mode="after")
+    def _check_state(self) -> Self:
+        if self.state.shape != (len(self.state_names),):
+            raise ValueError(f"state has shape {self.state.shape} but {len(self.state_names)} names")
+        if not bool(np.isfinite(self.state).all()):
+            raise ValueError("state must be finite")
+        return self

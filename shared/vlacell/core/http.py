@@ -1,0 +1,191 @@
+"""The FastAPI control plane of a service and the process entry point.
+
+:func:`create_app` builds the app: ``/healthz``, ``/readyz``, ``/metrics`` and the service's own routers. Thin by
+design: endpoints read the runtime's state; all logic lives in the service. The lifespan starts the runtime
+(bus + service) when uvicorn starts and stops it on shutdown. :func:`run_service` is the process entry point:
+uvicorn serves the app on the same asyncio loop as the bus; SIGTERM/SIGINT stop it gracefully (bus closed,
+liveliness token withdrawn) within ``shutdown_timeout_ms``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import uvicorn
+from fastapi import APIRouter, FastAPI
+from fastapi.responses import JSONResponse, PlainTextResponse
+
+from vlacell.core import __version__
+from vlacell.core.clock import SYSTEM_CLOCK, Clock
+from vlacell.core.logs import configure_logging
+from vlacell.core.metrics import CONTENT_TYPE, Metric, render
+from vlacell.core.runtime import Service, ServiceRuntime, State, running
+from vlacell.core.settings import ServiceSettings
+
+log = logging.getLogger(__name__)
+
+
+def _bus_metrics(runtime: ServiceRuntime) -> list[Metric]:
+    messages = Metric("vlacell_bus_messages_total", "counter", "messages per key expression and direction")
+    octets = Metric("vlacell_bus_bytes_total", "counter", "payload bytes per key expression and direction")
+    dropped = Metric(
+        "vlacell_bus_dropped_total",
+        "counter",
+        "messages lost: a lossless queue stayed full, or delivery failed",
+    )
+    superseded = Metric(
+        "vlacell_bus_superseded_total",
+        "counter",
+        "latest-wins messages replaced by a newer one before they were consumed (by design, not a loss)",
+    )
+    rejected = Metric(
+        "vlacell_bus_rejected_total", "counter", "malformed or foreign-schema messages rejected"
+    )
+    age = Metric("vlacell_bus_input_age_seconds", "gauge", "seconds since the last accepted message")
+    now = runtime.clock.monotonic_ns()
+    for c in runtime.bus.counters():
+        labels = {"topic": c["topic"], "key": c["key"]}
+        messages.add(c["sent"], direction="sent", **labels)
+        messages.add(c["received"], direction="received", **labels)
+        octets.add(c["bytes_sent"], direction="sent", **labels)
+        octets.add(c["bytes_received"], direction="received", **labels)
+        dropped.add(c["dropped"], **labels)
+        superseded.add(c["superseded"], **labels)
+        rejected.add(c["rejected"], **labels)
+        if c["last_received_monotonic_ns"] is not None:
+            age.add((now - c["last_received_monotonic_ns"]) / 1e9, **labels)
+    ready, _ = runtime.readiness()
+    up = Metric("vlacell_service_ready", "gauge", "1 when /readyz would answer 200")
+    up.add(1 if ready else 0)
+    uptime = Metric("vlacell_service_uptime_seconds", "gauge", "seconds since the runtime was created")
+    uptime.add(runtime.uptime_s())
+    peers = Metric("vlacell_bus_services_alive", "gauge", "instances alive per service in this cell")
+    for service, instances in sorted(runtime.bus.alive().items()):
+        peers.add(len(instances), peer=service)
+    return [messages, octets, dropped, superseded, rejected, age, up, uptime, peers]
+
+
+def create_app(runtime: ServiceRuntime, *routers: APIRouter) -> FastAPI:
+    """Build the service's FastAPI app with its own ``routers``; its lifespan starts and stops ``runtime``."""
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        async with running(runtime):
+            yield
+
+    name = runtime.service.name
+    app = FastAPI(title=f"vlacell {name}", version=__version__, lifespan=lifespan)
+
+    @app.get("/healthz", tags=["health"])
+    async def healthz() -> dict[str, Any]:
+        """Liveness: the process and its event loop answer."""
+        return {
+            "status": "alive",
+            "service": name,
+            "state": runtime.state.value,
+            "uptime_s": runtime.uptime_s(),
+        }
+
+    @app.get("/readyz", tags=["health"])
+    async def readyz() -> JSONResponse:
+        """Readiness: bus connected and every service check (fresh inputs, ...) holds. 503 with reasons if not."""
+        ready, checks = runtime.readiness()
+        body = {
+            "ready": ready,
+            "service": name,
+            "cell": runtime.settings.cell,
+            "instance": runtime.bus.instance,
+            "checks": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks],
+            # informational: rejected input does not make a service unready, but the reason must be visible
+            "rejections": {
+                c["key"]: {"count": c["rejected"], "last": c["last_rejection"]}
+                for c in runtime.bus.counters()
+                if c["rejected"]
+            },
+        }
+        return JSONResponse(body, status_code=200 if ready else 503)
+
+    @app.get("/metrics", tags=["health"], response_class=PlainTextResponse)
+    async def metrics() -> PlainTextResponse:
+        """Prometheus text format: bus counters per topic, readiness, uptime, and the service's own."""
+        families = _bus_metrics(runtime) + runtime.service.metrics()
+        text = render(families, service=name, cell=runtime.settings.cell)
+        return PlainTextResponse(text, media_type=CONTENT_TYPE)
+
+    for router in routers:
+        app.include_router(router)
+    return app
+
+
+class _Server(uvicorn.Server):
+    """uvicorn without its own signal handling (the runtime installs handlers on the loop) and with the
+    bound address reported back (``http_port=0`` picks a free port)."""
+
+    def __init__(self, config: uvicorn.Config, runtime: ServiceRuntime) -> None:
+        super().__init__(config)
+        self._runtime = runtime
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Any:
+        yield
+
+    async def startup(self, sockets: Any = None) -> None:
+        await super().startup(sockets)
+        for server in self.servers:
+            for sock in server.sockets:
+                host, port = sock.getsockname()[:2]
+                self._runtime.http_address = (host, port)
+                log.info("http listening", extra={"http_host": host, "http_port": port})
+                return
+
+
+async def serve(runtime: ServiceRuntime, app: FastAPI) -> int:
+    """Serve ``app`` (whose lifespan starts ``runtime``) until SIGTERM/SIGINT. Returns the exit status."""
+    settings = runtime.settings
+    config = uvicorn.Config(
+        app,
+        host=settings.http_host,
+        port=settings.http_port,
+        log_config=None,
+        access_log=False,
+        lifespan="on",
+        timeout_graceful_shutdown=max(1, settings.shutdown_timeout_ms // 2000),
+    )
+    server = _Server(config, runtime)
+    loop = asyncio.get_running_loop()
+
+    def _on_signal(sig: signal.Signals) -> None:
+        log.info("signal received, stopping", extra={"signal": sig.name})
+        if server.should_exit:
+            server.force_exit = True
+        server.should_exit = True
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, _on_signal, sig)
+    try:
+        await server.serve()
+    except SystemExit:  # uvicorn exits this way when the lifespan (runtime.start) failed
+        log.error("start-up failed, exiting")
+        return 1
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+    if runtime.state is State.FAILED or (runtime.state is not State.STOPPED and not server.started):
+        return 1
+    return 0
+
+
+def run_service(
+    service: Service, settings: ServiceSettings, *routers: APIRouter, clock: Clock = SYSTEM_CLOCK
+) -> int:
+    """Process entry point: configure logging, build the runtime and the app (with the service's own
+    ``routers``), serve until SIGTERM/SIGINT. Returns the exit status."""
+    configure_logging(settings.log_level, settings.log_format, service=service.name, cell=settings.cell)
+    runtime = ServiceRuntime(service, settings, clock=clock)
+    return asyncio.run(serve(runtime, create_app(runtime, *routers)))

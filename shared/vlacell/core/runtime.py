@@ -1,0 +1,211 @@
+"""The service runtime: a :class:`Service`'s logic + its Zenoh bus + a FastAPI control plane on one loop.
+
+A service implements :class:`Service` (start, stop, readiness checks, extra metrics); the runtime owns
+everything else: opening and closing the bus and background tasks (a crashed task makes the service unready
+and is logged, never lost). The HTTP control plane and the process entry point live one module up, in
+:mod:`vlacell.core.http` (``/healthz``, ``/readyz``, ``/metrics``, the service's own routes, signals).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import inspect
+import logging
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any, ClassVar
+
+from vlacell.contracts.messages import Message
+from vlacell.core.bus import Bus, Subscription
+from vlacell.core.clock import SYSTEM_CLOCK, Clock
+from vlacell.core.metrics import Metric
+from vlacell.core.settings import ServiceSettings
+from vlacell.core.transport import Transport
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One readiness condition: its name, whether it holds, and a human-readable detail."""
+
+    name: str
+    ok: bool
+    detail: str = ""
+
+
+def freshness(sub: Subscription[Any], max_age_ms: float, now_monotonic_ns: int) -> Check:
+    """Readiness check: the subscription received a valid message within ``max_age_ms``."""
+    age = sub.age_ns(now_monotonic_ns)
+    name = f"input {sub.topic.name}"
+    if age is None:
+        return Check(name, False, "no message received yet")
+    age_ms = age / 1e6
+    if age_ms > max_age_ms:
+        return Check(name, False, f"stale: last message {age_ms:.0f} ms ago (bound {max_age_ms:.0f} ms)")
+    return Check(name, True, f"last message {age_ms:.0f} ms ago")
+
+
+class Service:
+    """Base of a service's logic. Subclasses set ``name`` and override what they need.
+
+    Construction takes the service's collaborators (settings, backends); :meth:`start` gets the running
+    :class:`ServiceRuntime` (bus, clock, task spawning). All methods run on the event loop.
+    """
+
+    name: ClassVar[str] = ""
+
+    async def start(self, runtime: ServiceRuntime) -> None:
+        """Declare publishers and subscriptions, spawn background tasks. Raising aborts start-up."""
+
+    async def stop(self) -> None:
+        """Release resources (the runtime then cancels remaining tasks and closes the bus)."""
+
+    def checks(self, now_monotonic_ns: int) -> list[Check]:
+        """Readiness conditions beyond "bus connected" (e.g. :func:`freshness` of required inputs)."""
+        return []
+
+    def metrics(self) -> list[Metric]:
+        """Extra metric families for ``/metrics``."""
+        return []
+
+
+class State(StrEnum):
+    """Life cycle of a runtime."""
+
+    CREATED = "created"
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+    FAILED = "failed"
+
+
+class ServiceRuntime:
+    """Runs one :class:`Service` with its bus. ``start``/``stop`` are called by the app's lifespan."""
+
+    def __init__(
+        self,
+        service: Service,
+        settings: ServiceSettings,
+        *,
+        clock: Clock = SYSTEM_CLOCK,
+        transport: Transport | None = None,
+    ) -> None:
+        """``transport``: the network the bus joins (default: Zenoh from ``settings.bus``; tests pass a member of
+        a :class:`~vlacell.core.memory.MemoryNetwork`)."""
+        if not service.name:
+            raise ValueError(f"{type(service).__name__} must set a service name")
+        self.service = service
+        self.settings = settings
+        self.clock = clock
+        self.bus = Bus(
+            settings.bus,
+            cell=settings.cell,
+            service=service.name,
+            instance=settings.instance,
+            clock=clock,
+            transport=transport,
+        )
+        self.state = State.CREATED
+        self.started_monotonic_ns = clock.monotonic_ns()
+        self.http_address: tuple[str, int] | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._failures: list[str] = []
+
+    async def start(self) -> None:
+        """Open the bus and start the service. On failure the bus is closed again and the error re-raised."""
+        self.state = State.STARTING
+        try:
+            await self.bus.open()
+            await self.service.start(self)
+        except BaseException:
+            self.state = State.FAILED
+            log.exception("service failed to start")
+            await self.bus.close()
+            raise
+        self.state = State.RUNNING
+        log.info("service started")
+
+    async def stop(self) -> None:
+        """Stop the service, cancel its tasks and close the bus, bounded by ``shutdown_timeout_ms``."""
+        if self.state in (State.STOPPING, State.STOPPED):
+            return
+        self.state = State.STOPPING
+        budget_s = self.settings.shutdown_timeout_ms / 1000
+        try:
+            await asyncio.wait_for(self.service.stop(), budget_s * 0.5)
+        except TimeoutError:
+            log.error("service stop timed out", extra={"budget_s": budget_s * 0.5})
+        except Exception:
+            log.exception("service stop failed")
+        for task in list(self._tasks):
+            task.cancel()
+        if self._tasks:
+            await asyncio.wait(self._tasks, timeout=budget_s * 0.2)
+        await self.bus.close(timeout_s=budget_s * 0.3)
+        self.state = State.STOPPED
+        log.info("service stopped")
+
+    def spawn(self, coro: Coroutine[Any, Any, Any], name: str) -> asyncio.Task[Any]:
+        """Run ``coro`` as a background task of this service. If it raises, the error is logged and the
+        service reports itself unready with the reason (it is not restarted)."""
+        task = asyncio.create_task(coro, name=name)
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+        return task
+
+    def consume[M: Message](
+        self, sub: Subscription[M], handler: Callable[[M], Awaitable[None] | None], name: str
+    ) -> asyncio.Task[Any]:
+        """Spawn a task that hands every message of ``sub`` to ``handler`` (plain or async) until the
+        subscription closes. A handler that raises crashes the task (logged, service unready)."""
+
+        async def run() -> None:
+            async for received in sub:
+                result = handler(received.message)
+                if inspect.isawaitable(result):
+                    await result
+
+        return self.spawn(run(), name)
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
+        if task.cancelled():
+            return
+        exc = task.exception()
+        if exc is not None:
+            reason = f"task {task.get_name()} crashed: {type(exc).__name__}: {exc}"
+            self._failures.append(reason)
+            log.error(reason, exc_info=exc)
+
+    def readiness(self) -> tuple[bool, list[Check]]:
+        """Whether the service is ready, and every check with its detail."""
+        now = self.clock.monotonic_ns()
+        checks = [
+            Check("state", self.state is State.RUNNING, self.state.value),
+            Check("bus", self.bus.connected, "connected" if self.bus.connected else "not connected"),
+        ]
+        checks += [Check("tasks", False, failure) for failure in self._failures]
+        if self.state is State.RUNNING:
+            try:
+                checks += self.service.checks(now)
+            except Exception as exc:
+                log.exception("readiness checks failed")
+                checks.append(Check("checks", False, f"{type(exc).__name__}: {exc}"))
+        return all(c.ok for c in checks), checks
+
+    def uptime_s(self) -> float:
+        return (self.clock.monotonic_ns() - self.started_monotonic_ns) / 1e9
+
+
+@contextlib.asynccontextmanager
+async def running(runtime: ServiceRuntime) -> AsyncIterator[ServiceRuntime]:
+    """Start ``runtime`` for the duration of a ``with`` block (the app lifespan, and embedding in tools)."""
+    await runtime.start()
+    try:
+        yield runtime
+    finally:
+        await runtime.stop()

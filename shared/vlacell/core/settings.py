@@ -1,0 +1,189 @@
+"""Settings shared by every service: the Zenoh session, the HTTP control plane and logging.
+
+Each service has exactly one settings class deriving from :class:`ServiceSettings` with its own environment
+prefix (``VLACELL_<SERVICE>_``); nested fields use ``__`` in environment names
+(``VLACELL_ROBOT_BUS__CONNECT='["tcp/10.0.0.2:7447"]'``) and dots on the command line
+(``--bus.connect tcp/10.0.0.2:7447``). :func:`load_settings` is the only place that reads either.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from enum import StrEnum
+from typing import Annotated, Any, Self
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    EnvSettingsSource,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
+
+from vlacell.contracts.topics import validate_cell
+
+
+class ZenohMode(StrEnum):
+    """Zenoh session role: a peer meshes with other peers, a client goes through a router, a router routes."""
+
+    PEER = "peer"
+    CLIENT = "client"
+    ROUTER = "router"
+
+
+class BusSettings(BaseModel):
+    """How this process joins the Zenoh network.
+
+    - ``listen`` / ``connect``: Zenoh endpoints such as ``tcp/127.0.0.1:7447`` or ``unixsock-stream/<path>``.
+    - ``multicast_scouting``: discover peers by UDP multicast (off for hermetic tests and routed deployments).
+    - ``shared_memory``: let large payloads between processes on one host travel through shared memory.
+    - ``lossless_block_timeout_ms``: how long a full lossless queue may hold back Zenoh's delivery thread before
+      the message is counted as dropped and logged as an error.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mode: ZenohMode = ZenohMode.PEER
+    listen: Annotated[tuple[str, ...], NoDecode] = ()
+    connect: Annotated[tuple[str, ...], NoDecode] = ()
+    multicast_scouting: bool = True
+    shared_memory: bool = True
+    lossless_block_timeout_ms: int = Field(default=1000, gt=0, le=60_000)
+    config_file: str | None = Field(default=None, description="a Zenoh JSON5 config file applied first")
+
+    @field_validator("listen", "connect", mode="before")
+    @classmethod
+    def _split(cls, value: Any) -> Any:
+        """Accept a comma-separated string or a JSON list as well as a list (environment variables)."""
+        if isinstance(value, str) and value.strip().startswith("["):
+            return tuple(json.loads(value))
+        if isinstance(value, str):
+            return tuple(part.strip() for part in value.split(",") if part.strip())
+        return value
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _check_endpoints(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        for endpoint in value:
+            proto, sep, address = endpoint.partition("/")
+            if not sep or not proto or not address:
+                raise ValueError(
+                    f"endpoint {endpoint!r} must look like <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+                )
+        return value
+
+    @model_validator(mode="after")
+    def _check_client(self) -> Self:
+        if self.mode is ZenohMode.CLIENT and not self.connect and not self.multicast_scouting:
+            raise ValueError("client mode needs a router to connect to: set bus.connect or enable scouting")
+        return self
+
+    def zenoh_config(self) -> zenoh.Config:
+        """Build the Zenoh configuration. Raises ``zenoh.ZError`` if Zenoh refuses a value."""
+        config = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        config.insert_json5("mode", json.dumps(self.mode.value))
+        if self.listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        return config
+
+
+class LogFormat(StrEnum):
+    """``json``: one JSON object per line (for log shippers); ``text``: human-readable."""
+
+    JSON = "json"
+    TEXT = "text"
+
+
+#: Fields every service also reads from the cell-wide ``VLACELL_*`` variables (below its own prefix).
+CELL_WIDE_FIELDS: frozenset[str] = frozenset({"cell", "bus", "log_level", "log_format"})
+
+
+class _CellWideEnv(EnvSettingsSource):
+    """``VLACELL_CELL``, ``VLACELL_BUS__*``, ``VLACELL_LOG_*``: one value for every service of a host."""
+
+    def __init__(self, settings_cls: type[BaseSettings]) -> None:
+        super().__init__(settings_cls, env_prefix="VLACELL_", env_nested_delimiter="__")
+
+    def __call__(self) -> dict[str, Any]:
+        return {k: v for k, v in super().__call__().items() if k in CELL_WIDE_FIELDS}
+
+
+class ServiceSettings(BaseSettings):
+    """Settings every service has. Subclass per service and set ``env_prefix`` (``VLACELL_<SERVICE>_``).
+
+    Precedence, highest first: command line, ``VLACELL_<SERVICE>_*``, cell-wide ``VLACELL_*`` (only the
+    fields in :data:`CELL_WIDE_FIELDS`), defaults.
+    """
+
+    model_config = SettingsConfigDict(
+        env_prefix="VLACELL_",
+        env_nested_delimiter="__",
+        extra="forbid",
+        frozen=True,
+    )
+
+    cell: str = Field(default="default", description="cell name: prefixes every key expression")
+    instance: str = Field(default="", description="instance name in liveliness tokens (default: Zenoh id)")
+    bus: BusSettings = BusSettings()
+    http_host: str = "127.0.0.1"
+    http_port: int = Field(default=8000, ge=0, le=65535, description="0 = pick a free port")
+    log_level: str = "INFO"
+    log_format: LogFormat = LogFormat.TEXT
+    shutdown_timeout_ms: int = Field(default=1500, gt=0, description="bound on the graceful stop")
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings, env_settings, _CellWideEnv(settings_cls), file_secret_settings)
+
+    @field_validator("cell")
+    @classmethod
+    def _check_cell(cls, value: str) -> str:
+        return validate_cell(value)
+
+    @field_validator("log_level")
+    @classmethod
+    def _check_level(cls, value: str) -> str:
+        level = value.upper()
+        if level not in {"DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"}:
+            raise ValueError(f"unknown log level {value!r}")
+        return level
+
+
+def load_settings[S: BaseSettings](cls: type[S], argv: Sequence[str] | None, prog: str) -> S:
+    """Build ``cls`` from the environment, then the command line (``argv``; ``None`` = environment only).
+
+    ``--help`` prints every setting with its environment variable. An unknown option or a bad value exits
+    with status 2 after writing each reason (setting name and what is wrong with it) to stderr.
+    """
+    try:
+        if argv is None:
+            return cls()
+        return cls(
+            _cli_parse_args=list(argv),
+            _cli_prog_name=prog,
+            _cli_kebab_case=True,
+            _cli_implicit_flags=True,
+            _cli_show_env_vars=True,
+        )
+    except ValidationError as exc:
+        lines = [f"{prog}: invalid settings:"]
+        for error in exc.errors():
+            where = ".".join(str(part) for part in error["loc"]) or "(settings)"
+            lines.append(f"  {where}: {error['msg']} (got {error.get('input')!r})")
+        sys.stderr.write("\n".join(lines) + "\n")
+        raise SystemExit(2) from exc

@@ -1,0 +1,289 @@
+"""The wire codec: every message type round-trips; every malformed payload gets a clear error."""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Any
+
+import numpy as np
+import pytest
+
+from vlacell.contracts.messages import (
+    ActionChunk,
+    CameraFrame,
+    ChunkRequest,
+    ControlMode,
+    DecodeError,
+    EpisodeEvent,
+    EpisodeEventKind,
+    FrameSet,
+    GripperCommand,
+    Header,
+    JointCommand,
+    Message,
+    ObjectPose,
+    Observation,
+    Ping,
+    PixelFormat,
+    PoseCommand,
+    RobotState,
+    SceneState,
+    SchemaError,
+    TaskStatus,
+    TwistCommand,
+    decode,
+    decode_as,
+    encode,
+    encoding_of,
+    parse_encoding,
+    registered,
+)
+from vlacell.contracts.messages.codec import MAGIC
+
+H = Header(stamp_ns=1_700_000_000_000_000_000, seq=7, source="test", frame_id="base")
+RNG = np.random.default_rng(0)
+JPEG = b"\xff\xd8\xff\xe0fake-jpeg-body\xff\xd9"
+
+
+def rgb(width: int = 32, height: int = 24) -> CameraFrame:
+    pixels = RNG.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    return CameraFrame(header=H, camera="top", width_px=width, height_px=height, pixel_format=PixelFormat.RGB8,
+                       pixels=pixels)  # fmt: skip
+
+
+def examples() -> list[Message]:
+    frames = FrameSet(
+        header=H,
+        frames=(
+            rgb(),
+            CameraFrame(header=H, camera="wrist", width_px=4, height_px=4, pixel_format="jpeg", jpeg=JPEG),
+        ),
+        complete=False,
+        missing={"side": "stale: last frame 412 ms old"},
+    )
+    return [
+        Ping(header=H, sent_monotonic_ns=5, payload=np.arange(64, dtype=np.uint8), checksum=123),
+        rgb(),
+        frames,
+        RobotState(
+            header=H,
+            joint_positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
+            joint_velocities_radps=(0.0,) * 6,
+            tcp_position_m=(0.5, 0.1, 0.3),
+            tcp_orientation_xyzw=(0.0, 1.0, 0.0, 0.0),
+            tcp_linear_mps=(0.25, 0.0, 0.0),
+            tcp_angular_radps=(0.0, 0.0, 0.0),
+            gripper_position_m=0.025,
+            mode=ControlMode.TWIST,
+            applied_linear_mps=(0.25, 0.0, 0.0),
+            applied_angular_radps=(0.0, 0.0, 0.0),
+            applied_gripper_position_m=0.0,
+            safety_reasons=("linear speed clamped to 0.25 m/s",),
+        ),
+        PoseCommand(header=H, position_m=(0.5, 0.0, 0.3), orientation_xyzw=(0.0, 1.0, 0.0, 0.0)),
+        JointCommand(header=H, positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0)),
+        GripperCommand(header=H, position_m=0.01),
+        ChunkRequest(header=H, remaining_steps=20, remaining_s=0.66, last_chunk_stamp_ns=5),
+        SceneState(
+            header=H,
+            objects=(
+                ObjectPose(
+                    name="cube_green",
+                    kind="cube",
+                    color="green",
+                    position_m=(0.6, 0.1, 0.02),
+                    orientation_xyzw=(0.0, 0.0, 0.0, 1.0),
+                ),
+                ObjectPose(
+                    name="box",
+                    kind="box",
+                    color="blue",
+                    shape="square",
+                    position_m=(0.6, -0.3, 0.0),
+                    orientation_xyzw=(0.0, 0.0, 0.0, 1.0),
+                ),
+            ),
+            scenario_seed=3,
+        ),
+        TaskStatus(header=H, grasped={"green": True}, in_box={"green": False}),
+        TwistCommand(
+            header=H, linear_mps=(0.05, 0.0, -0.01), angular_radps=(0.0, 0.0, 0.25), gripper_position_m=0.0
+        ),
+        ActionChunk(
+            header=H,
+            observation_stamp_ns=H.stamp_ns - 10,
+            action_names=("linear_x.vel", "gripper.pos"),
+            target_stamps_ns=H.stamp_ns + np.arange(50, dtype=np.int64) * 33_333_333,
+            actions=RNG.standard_normal((50, 2)).astype(np.float32),
+        ),
+        Observation(
+            header=H,
+            frames=frames,
+            state_names=("x", "y"),
+            state=np.array([0.5, 0.25], np.float32),
+            task="Pick up the green cube and put it in the blue box.",
+        ),
+        EpisodeEvent(header=H, episode_id="ep-1", kind=EpisodeEventKind.STARTED, task="pick"),
+    ]
+
+
+@pytest.mark.parametrize("message", examples(), ids=lambda m: type(m).__name__)
+def test_round_trip_is_exact(message: Message) -> None:
+    payload = encode(message)
+    back = decode(payload, encoding_of(type(message)))
+    assert type(back) is type(message)
+    assert back == message
+    assert encode(back) == payload, "re-encoding a decoded message gives the same bytes"
+
+
+def test_every_registered_schema_has_an_example() -> None:
+    covered = {type(m).SCHEMA for m in examples()}
+    assert covered == set(registered())
+
+
+def test_arrays_travel_raw_not_as_json() -> None:
+    frame = rgb(64, 64)
+    payload = encode(frame)
+    (length,) = struct.unpack_from("<I", payload, 4)
+    body = json.loads(payload[8 : 8 + length])
+    assert body["body"]["pixels"] == {"$blob": 0, "dtype": "uint8", "shape": [64, 64, 3]}
+    assert len(payload) < 64 * 64 * 3 + length + 16  # raw bytes, no base64 inflation
+    assert frame.pixels is not None and frame.pixels.tobytes() in payload
+
+
+def test_decoded_arrays_are_read_only_views() -> None:
+    back = decode_as(CameraFrame, encode(rgb()))
+    assert back.pixels is not None and not back.pixels.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        back.pixels[0, 0, 0] = 1
+
+
+def test_blobs_are_8_byte_aligned() -> None:
+    chunk = next(m for m in examples() if isinstance(m, ActionChunk))
+    payload = encode(chunk)
+    back = decode_as(ActionChunk, payload)
+    for arr in (back.actions, back.target_stamps_ns):
+        base = np.frombuffer(payload, np.uint8)
+        offset = arr.__array_interface__["data"][0] - base.__array_interface__["data"][0]
+        assert offset % 8 == 0
+
+
+def test_big_endian_arrays_are_normalised() -> None:
+    ping = Ping(header=H, sent_monotonic_ns=0, payload=np.arange(4, dtype=">i4"), checksum=0)
+    assert ping.payload.dtype == np.dtype("<i4") and ping.payload.tolist() == [0, 1, 2, 3]
+    chunk_stamps = np.arange(3, dtype=">i8")
+    chunk = ActionChunk(header=H, observation_stamp_ns=0, action_names=("a",), target_stamps_ns=chunk_stamps,
+                        actions=np.zeros((3, 1), np.float32))  # fmt: skip
+    assert decode_as(ActionChunk, encode(chunk)).target_stamps_ns.dtype == np.dtype("<i8")
+
+
+def _frame(body: dict[str, Any], blob: bytes = b"") -> bytes:
+    header = json.dumps(body).encode()
+    pad = -(8 + len(header)) % 8
+    return MAGIC + struct.pack("<I", len(header)) + header + b"\0" * pad + blob
+
+
+MALFORMED: list[tuple[str, bytes, str]] = [
+    ("empty", b"", "shorter than"),
+    ("bad magic", b"XXXX\x00\x00\x00\x00", "bad magic"),
+    ("length past end", MAGIC + struct.pack("<I", 1000) + b"{}", "runs past"),
+    ("not json", MAGIC + struct.pack("<I", 3) + b"{{{", "JSON body unreadable"),
+    ("not utf-8", MAGIC + struct.pack("<I", 2) + b"\xff\xfe", "JSON body unreadable"),
+    ("no body", _frame({"blobs": []}), "lacks"),
+    ("blob past end", _frame({"blobs": [[0, 99]], "body": {}}), "invalid"),
+    ("negative blob", _frame({"blobs": [[-1, 1]], "body": {}}), "invalid"),
+    (
+        "blob index out of range",
+        _frame({"blobs": [], "body": {"payload": {"$blob": 3, "dtype": "uint8", "shape": [1]}}}),
+        "out of range",
+    ),
+    (
+        "shape does not match bytes",
+        _frame(
+            {"blobs": [[0, 4]], "body": {"payload": {"$blob": 0, "dtype": "uint8", "shape": [5]}}}, b"abcd"
+        ),
+        "does not match",
+    ),
+    (
+        "forbidden dtype",
+        _frame(
+            {"blobs": [[0, 8]], "body": {"payload": {"$blob": 0, "dtype": "object", "shape": [1]}}}, b"x" * 8
+        ),
+        "bad array descriptor",
+    ),
+    (
+        "validation failure",
+        _frame(
+            {
+                "blobs": [[0, 1]],
+                "body": {
+                    "header": H.model_dump(),
+                    "sent_monotonic_ns": -1,
+                    "payload": {"$blob": 0, "dtype": "uint8", "shape": [1]},
+                    "checksum": 0,
+                },
+            },
+            b"x",
+        ),
+        "failed validation",
+    ),
+    (
+        "extra field",
+        _frame(
+            {
+                "blobs": [[0, 1]],
+                "body": {
+                    "header": H.model_dump(),
+                    "sent_monotonic_ns": 1,
+                    "evil": 1,
+                    "payload": {"$blob": 0, "dtype": "uint8", "shape": [1]},
+                    "checksum": 0,
+                },
+            },
+            b"x",
+        ),
+        "failed validation",
+    ),
+    (
+        "nan smuggled in json",
+        _frame(
+            {
+                "blobs": [],
+                "body": {"header": H.model_dump(), "linear_mps": ["NaN", 0, 0], "angular_radps": [0, 0, 0]},
+            }
+        ),
+        "failed validation",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"), [(p, r) for _, p, r in MALFORMED], ids=[n for n, _, _ in MALFORMED]
+)
+def test_malformed_payloads_raise_decode_error(payload: bytes, reason: str) -> None:
+    cls = TwistCommand if "nan" in reason or b"linear_mps" in payload else Ping
+    with pytest.raises(DecodeError, match=reason):
+        decode_as(cls, payload)
+
+
+@pytest.mark.parametrize(
+    ("encoding", "reason"),
+    [
+        ("application/json", "not a vlacell payload"),
+        ("application/x-vlacell", "not a vlacell payload"),
+        ("application/x-vlacell;vlacell.diag.Ping", "malformed schema"),
+        ("application/x-vlacell;vlacell.diag.Ping/x", "malformed schema"),
+        ("application/x-vlacell;vlacell.nope.Thing/1", "unknown schema 'vlacell.nope.Thing'"),
+        ("application/x-vlacell;vlacell.diag.Ping/2", "incompatible schema version: vlacell.diag.Ping v2"),
+    ],
+)
+def test_unknown_or_incompatible_schemas_raise_schema_error(encoding: str, reason: str) -> None:
+    payload = encode(examples()[0])
+    with pytest.raises(SchemaError, match=reason):
+        decode(payload, encoding)
+
+
+def test_encoding_names_schema_and_version() -> None:
+    assert encoding_of(Ping) == "application/x-vlacell;vlacell.diag.Ping/1"
+    assert parse_encoding(encoding_of(RobotState)) == ("vlacell.robot.RobotState", 2)

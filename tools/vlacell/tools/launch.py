@@ -1,0 +1,218 @@
+"""Launch a whole cell on one machine: every service its own process, on an embedded Zenoh network.
+
+Used by ``vlacell up``, ``vlacell demo``, the benchmarks and the end-to-end tests, so all of them run the cell
+exactly the same way: ``python -m vlacell.tools.cli <service> ...`` per service, the MuJoCo twin as robot backend and
+its device streams as camera sources.
+
+Topologies:
+- ``peer`` (default): every service is a Zenoh peer listening on its own loopback TCP port and connecting to
+  the ports of the services started before it (a full mesh, multicast scouting off: nothing leaves the host).
+- ``router``: a ``vlacell router`` process listens on one port; every service connects to it as a client.
+
+Threading: not thread-safe; one owner starts and stops the cell. :meth:`Cell.stop` is safe to call twice.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vlacell.contracts.ports import HTTP_PORTS, SERVICES
+from vlacell.contracts.reference import TWIN_ACTION_MAPPING
+from vlacell.core.settings import BusSettings, ZenohMode
+from vlacell.tools.buscheck import free_tcp_port
+from vlacell.tools.status import http_get
+
+log = logging.getLogger(__name__)
+
+#: default HTTP ports of the router and the services (their settings' defaults; ``vlacell status`` asks these)
+DEFAULT_HTTP_PORTS: dict[str, int] = {name: HTTP_PORTS[name] for name in ("router", *SERVICES)}
+#: the scripted expert plans in units of 0.15 m/s per normalised action; the twin's robot scales alike
+TWIN_LINEAR_SCALE_MPS = TWIN_ACTION_MAPPING.linear_scale_mps
+
+
+class CellError(RuntimeError):
+    """A service of the cell did not start or did not become ready; the message has its log's tail."""
+
+
+def twin_camera_config() -> Path:
+    """The camera service configuration that reads the twin's three device streams."""
+    import vlacell.camera
+
+    return Path(vlacell.camera.__file__).resolve().parent / "examples" / "twin.yaml"
+
+
+@dataclass(frozen=True)
+class CellPlan:
+    """What to start. Extra arguments are appended to each service's command line (they win)."""
+
+    cell: str = "default"
+    services: tuple[str, ...] = SERVICES
+    router: bool = False
+    http_ports: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_HTTP_PORTS))
+    bus_ports: dict[str, int] | None = None  # None: free loopback ports
+    log_dir: Path = Path("vlacell-logs")
+    recordings_dir: Path = Path("recordings")
+    extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    log_level: str = "INFO"
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.services) - set(SERVICES))
+        if unknown:
+            raise ValueError(f"unknown services {unknown}; the cell has {list(SERVICES)}")
+
+
+def service_args(name: str, plan: CellPlan) -> list[str]:
+    """The service-specific arguments ``vlacell up`` gives ``name`` (before ``plan.extra_args``)."""
+    if name == "robot":
+        return ["--action-mapping.linear-scale-mps", str(TWIN_LINEAR_SCALE_MPS)]
+    if name == "camera":
+        return ["--config-file", str(twin_camera_config())]
+    if name == "recorder":
+        return ["--recordings-dir", str(plan.recordings_dir)]
+    return []
+
+
+@dataclass
+class Launched:
+    """One running service process."""
+
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    http_port: int
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.http_port}"
+
+    def log_tail(self, lines: int = 30) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError as exc:
+            return f"(log unreadable: {exc})"
+
+
+class Cell:
+    """A running cell. Construct with a plan, then :meth:`start`, :meth:`wait_ready`, :meth:`stop`."""
+
+    def __init__(self, plan: CellPlan) -> None:
+        self.plan = plan
+        self.launched: dict[str, Launched] = {}
+        names = (["router"] if plan.router else []) + list(plan.services)
+        given = plan.bus_ports or {}
+        self.bus_ports = {name: given.get(name) or free_tcp_port() for name in names}
+
+    def endpoint(self, name: str) -> str:
+        return f"tcp/127.0.0.1:{self.bus_ports[name]}"
+
+    def bus_settings(self) -> BusSettings:
+        """Settings for a tool's own session joining this cell's network (a client of the router, or a peer)."""
+        if self.plan.router:
+            return BusSettings(
+                mode=ZenohMode.CLIENT, connect=(self.endpoint("router"),), multicast_scouting=False
+            )
+        return BusSettings(
+            connect=tuple(self.endpoint(n) for n in self.plan.services), multicast_scouting=False
+        )
+
+    def _bus_args(self, name: str, earlier: list[str]) -> list[str]:
+        if name == "router":
+            return ["--bus.listen", self.endpoint("router")]
+        if self.plan.router:
+            return [
+                "--bus.mode",
+                "client",
+                "--bus.connect",
+                self.endpoint("router"),
+                "--no-bus.multicast-scouting",
+            ]
+        args = ["--bus.mode", "peer", "--bus.listen", self.endpoint(name), "--no-bus.multicast-scouting"]
+        if earlier:
+            args += ["--bus.connect", ",".join(self.endpoint(n) for n in earlier)]
+        return args
+
+    def start(self) -> None:
+        """Start every process (router first). Raises :class:`CellError` if one exits at once."""
+        self.plan.log_dir.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        started: list[str] = []
+        for name in (["router"] if self.plan.router else []) + list(self.plan.services):
+            port = self.plan.http_ports.get(name) or free_tcp_port()
+            argv = [sys.executable, "-m", "vlacell.tools.cli", name, "--cell", self.plan.cell, "--http-port", str(port),
+                    "--log-level", self.plan.log_level, *self._bus_args(name, started), *service_args(name, self.plan),
+                    *self.plan.extra_args.get(name, ())]  # fmt: skip
+            log_path = self.plan.log_dir / f"{name}.log"
+            with log_path.open("wb") as sink:
+                proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
+                                        env=env, start_new_session=True)  # fmt: skip
+            self.launched[name] = Launched(name, argv, proc, log_path, port)
+            if name != "router":
+                started.append(name)
+            log.info("started", extra={"service": name, "pid": proc.pid, "http_port": port})
+
+    def failed(self) -> list[Launched]:
+        """Services whose process has exited."""
+        return [s for s in self.launched.values() if s.proc.poll() is not None]
+
+    def wait_ready(self, timeout_s: float = 120.0, poll_s: float = 0.25) -> None:
+        """Wait until every service answers ``/readyz`` with 200.
+
+        Raises :class:`CellError` naming the service, its reasons and its log tail when a process exits or
+        ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        pending = dict(self.launched)
+        reasons: dict[str, str] = {}
+        while pending:
+            for name, launched in list(pending.items()):
+                if launched.proc.poll() is not None:
+                    raise CellError(f"{name} exited with {launched.proc.returncode}:\n{launched.log_tail()}")
+                ready, reasons[name] = probe(f"{launched.url}/readyz")
+                if ready:
+                    del pending[name]
+            if not pending:
+                return
+            if time.monotonic() > deadline:
+                detail = "; ".join(f"{n}: {reasons.get(n, '?')}" for n in pending)
+                tails = "\n".join(f"--- {n} ---\n{pending[n].log_tail(15)}" for n in pending)
+                raise CellError(f"not ready after {timeout_s:.0f} s: {detail}\n{tails}")
+            time.sleep(poll_s)
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, int]:
+        """SIGINT every process (reverse start order), wait up to ``timeout_s`` in total, SIGKILL stragglers.
+
+        Returns each service's exit status (``-9`` for a killed one)."""
+        for launched in reversed(list(self.launched.values())):
+            if launched.proc.poll() is None:
+                launched.proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        codes: dict[str, int] = {}
+        for name, launched in self.launched.items():
+            try:
+                codes[name] = launched.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("killing a service that did not stop in time", extra={"service": name})
+                launched.proc.kill()
+                codes[name] = launched.proc.wait()
+        return codes
+
+
+def probe(url: str, timeout_s: float = 1.0) -> tuple[bool, str]:
+    """GET ``url``: (answered 200, a short reason: the failing checks, or why it is unreachable). Never raises
+    for network errors."""
+    result = http_get(url, timeout_s)
+    if result.status is None:
+        return False, f"unreachable ({result.error})"
+    if result.status == 200:
+        return True, "ready"
+    failing = [
+        f"{c.get('name')}: {c.get('detail')}" for c in result.body.get("checks", []) if not c.get("ok")
+    ]
+    return False, "; ".join(failing) or f"HTTP {result.status}"

@@ -1,0 +1,43 @@
+"""``vlacell router``: a Zenoh router for routed topologies, as a Python session in router mode.
+
+There is no ``zenohd`` on PyPI; for local runs and tests a Python session opened in ``router`` mode routes
+just as well (the docker deployment uses the ``eclipse/zenoh`` image instead). It is a service on the runtime
+so that it has ``/healthz`` and ``/readyz`` like every other process of the cell.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
+
+from vlacell.contracts.ports import HTTP_PORTS, ZENOH_ROUTER_PORT
+from vlacell.core.http import run_service
+from vlacell.core.runtime import Service
+from vlacell.core.settings import BusSettings, ServiceSettings, ZenohMode, load_settings
+
+
+class RouterSettings(ServiceSettings):
+    """Settings of the router (environment prefix ``VLACELL_ROUTER_``); it listens on 7447 by default."""
+
+    model_config = SettingsConfigDict(env_prefix="VLACELL_ROUTER_")
+
+    bus: BusSettings = Field(
+        default=BusSettings(
+            mode=ZenohMode.ROUTER, listen=(f"tcp/0.0.0.0:{ZENOH_ROUTER_PORT}",), multicast_scouting=False
+        )
+    )
+    http_port: int = HTTP_PORTS["router"]
+
+
+class RouterService(Service):
+    """Routes; has no topics of its own."""
+
+    name = "router"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the router until SIGTERM/SIGINT."""
+    settings = load_settings(RouterSettings, argv, "vlacell router")
+    return run_service(RouterService(), settings)

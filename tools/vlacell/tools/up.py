@@ -1,0 +1,113 @@
+"""``vlacell up``: the whole cell on this machine, each service its own process, until Ctrl-C.
+
+Embedded Zenoh network (peers on loopback, no router, no docker), the MuJoCo twin as robot backend, its
+cameras as camera sources, the scripted expert (or ``--policy-path DIR``) as policy, the recorder writing to
+``--recordings-dir``. ``--router`` adds a local router process (routed topology: the services are its
+clients). Ctrl-C (SIGINT) or SIGTERM stops every service (SIGINT each, SIGKILL after 5 s); if a service exits
+on its own the others are stopped too and the exit status is 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from vlacell.contracts.ports import SERVICES
+from vlacell.tools.cli import say
+from vlacell.tools.launch import DEFAULT_HTTP_PORTS, Cell, CellError, CellPlan
+
+
+def add_cell_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options ``vlacell up`` and ``vlacell demo`` share."""
+    parser.add_argument("--cell", default="default", help="cell name: prefixes every key expression")
+    parser.add_argument(
+        "--router", action="store_true", help="start a local router; services are its clients"
+    )
+    parser.add_argument("--policy-path", type=Path, help="a LeRobot checkpoint directory (default: scripted)")
+    parser.add_argument(
+        "--policy-device", default=None, help="with --policy-path: cpu, cuda, mps (default auto)"
+    )
+    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--ready-timeout-s", type=float, default=180.0)
+
+
+def plan_from(
+    args: argparse.Namespace, *, log_dir: Path, recordings_dir: Path, fixed_ports: bool
+) -> CellPlan:
+    """The launch plan the shared options describe."""
+    extra: dict[str, tuple[str, ...]] = {}
+    if args.policy_path is not None:
+        runner = {"type": "lerobot", "policy_path": str(args.policy_path.resolve())}
+        if args.policy_device:
+            runner["device"] = args.policy_device
+        extra["policy"] = ("--runner", json.dumps(runner))
+    ports = dict(DEFAULT_HTTP_PORTS) if fixed_ports else {}
+    return CellPlan(cell=args.cell, router=args.router, http_ports=ports, log_dir=log_dir,
+                    recordings_dir=recordings_dir, extra_args=extra, log_level=args.log_level)  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the cell until Ctrl-C; 0 on a clean stop, 1 if a service failed, 2 for bad arguments."""
+    parser = argparse.ArgumentParser(prog="vlacell up", description=__doc__.split("\n")[0])
+    add_cell_arguments(parser)
+    parser.add_argument("--recordings-dir", type=Path, default=Path("recordings"))
+    parser.add_argument("--log-dir", type=Path, default=Path("vlacell-logs"))
+    parser.add_argument("--free-ports", action="store_true",
+                        help="free HTTP ports instead of 8001-8004 (several cells on one host, tests)")  # fmt: skip
+    args = parser.parse_args(argv)
+    plan = plan_from(
+        args, log_dir=args.log_dir, recordings_dir=args.recordings_dir, fixed_ports=not args.free_ports
+    )
+    cell = Cell(plan)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
+    try:
+        cell.start()
+        say(f"starting cell {args.cell!r} ({', '.join(cell.launched)}); logs in {args.log_dir}/")
+        cell.wait_ready(args.ready_timeout_s)
+        say(ready_table(cell))
+        say("Ctrl-C stops the cell.")
+        while not stop.wait(0.5):
+            dead = cell.failed()
+            if dead:
+                for launched in dead:
+                    say(
+                        f"{launched.name} exited with {launched.proc.returncode}:\n{launched.log_tail()}",
+                        err=True,
+                    )
+                status = 1
+                break
+    except CellError as exc:
+        say(f"the cell did not come up: {exc}", err=True)
+        status = 1
+    finally:
+        codes = cell.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    bad = {name: code for name, code in codes.items() if code != 0}
+    say("stopped" + (f" (exit codes {bad})" if bad else ""))
+    return status or (1 if bad else 0)
+
+
+def ready_table(cell: Cell) -> str:
+    """Where each service answers."""
+    lines = [f"cell {cell.plan.cell!r} is up:"]
+    for name in ("router", *SERVICES):
+        launched = cell.launched.get(name)
+        if launched is not None:
+            lines.append(f"  {name:<9} {launched.url}  (bus {cell.endpoint(name)})")
+    recorder = cell.launched.get("recorder")
+    if recorder is not None:
+        lines.append(f"start an episode: vlacell episode --url {recorder.url} start --task "
+                     f"'Pick up the green cube and put it in the blue box.'")  # fmt: skip
+    return "\n".join(lines)
