@@ -37,6 +37,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY shared/ shared/
 COPY services/ services/
+COPY tools/ tools/
 RUN python -m pip wheel --no-deps --wheel-dir /wheels . \
  && ls /wheels/vlacell-*.whl
 

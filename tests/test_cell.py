@@ -91,8 +91,8 @@ async def run_episode(cell_bus: Bus) -> int:
     while not (fs := (await asyncio.wait_for(frames.get(), 10)).message).complete:
         assert time.monotonic() < deadline, f"no complete frame set yet: {fs.missing}"
     assert {f.camera for f in fs.frames} == {"top", "side", "wrist"}
-    await asyncio.sleep(1.0)  # every service has seen the others' subscriptions
     events = cell_bus.publisher(topic("episode.events"))
+    await events.wait_matched(timeout_s=10)  # the robot's and the policy's subscriptions reached this process
     events.put(
         EpisodeEvent(header=events.header(), episode_id="ep-1", kind=EpisodeEventKind.STARTED, task=TASK)
     )

@@ -95,10 +95,10 @@ async def test_commands_in_one_cell_never_reach_the_other(two_cells: tuple[Robot
             b_keys.add((await b_everything.get()).key)
 
     watcher = asyncio.create_task(watch())
-    await asyncio.sleep(0.5)  # the subscriptions are routed
     a_start, b_start = await a.latest(), await b.latest()
     assert b_start.mode in (ControlMode.IDLE, ControlMode.HOLD)
     twist = a.bus.publisher(topic("robot.twist"))
+    await twist.wait_matched(timeout_s=10)  # cell A's robot subscribes (B's subscriptions are another cell's)
     end = time.monotonic() + 1.0
     sent, a_twisting = 0, 0
     while time.monotonic() < end:

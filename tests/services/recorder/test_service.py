@@ -87,7 +87,12 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
         harness.raw["state"].put(*wire(robot_state(seq=i, stamp_ns=1_000 + i)))
     harness.raw["frames"].put(*wire(frame_set()))
     harness.raw["junk"].put(b"\x00not a message", "application/x-vlacell;vlacell.policy.ActionChunk/1")
-    await asyncio.sleep(0.5)
+    recording = harness.service.recording
+    assert recording is not None
+    for _ in range(500):  # every put above is already in the writer's queue: let the writer thread drain it
+        if recording.queued() == 0:
+            break
+        await asyncio.sleep(0.01)
     live = (await client.get(f"/episodes/{episode['id']}")).json()
     assert live["status"] == "recording"
     assert (await client.get(f"/episodes/{episode['id']}/mcap")).status_code == 409

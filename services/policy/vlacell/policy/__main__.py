@@ -1,0 +1,7 @@
+"""``python -m vlacell.policy``: the policy service on its own (the same as ``vlacell policy``, without the tools layer)."""
+
+import sys
+
+from vlacell.policy.main import main
+
+sys.exit(main(sys.argv[1:]))
