@@ -45,6 +45,36 @@ CUBE_AREA_M = ((0.40, 0.80), (-0.30, 0.30))
 CUBE_GRID = 5
 #: centres of the 9 box zones are the product of these x and y values (m)
 BOX_ZONE_CENTRES_M = ((0.42, 0.62, 0.82), (-0.38, 0.0, 0.38))
+#: the box zones, numbered 1-9 row by row from the robot outwards (x 0.42, 0.62, 0.82 m) and, in each row, from
+#: the robot's left to its right (y +0.38, 0, -0.38 m): zone 5 is the middle of the workspace
+BOX_ZONES_M: dict[int, tuple[float, float]] = {
+    3 * row + col + 1: (BOX_ZONE_CENTRES_M[0][row], BOX_ZONE_CENTRES_M[1][2 - col])
+    for row in range(3)
+    for col in range(3)
+}
+
+
+def zone_centre(*zones: int) -> tuple[float, float]:
+    """The centre of a box zone, or the midpoint between zones (``zone_centre(5, 4)``: "between 5 and 4").
+
+    Raises ``ValueError`` for a zone outside 1-9."""
+    if not zones or any(z not in BOX_ZONES_M for z in zones):
+        raise ValueError(f"box zones are numbered 1-9, got {zones}")
+    xs, ys = zip(*(BOX_ZONES_M[z] for z in zones), strict=True)
+    return (sum(xs) / len(xs), sum(ys) / len(ys))
+
+
+def grid_point(row: int, col: int) -> tuple[float, float]:
+    """The (x, y) of cell (row, col) of the 5 x 5 cube grid (row 0 nearest the robot, col 0 on its left).
+
+    Raises ``ValueError`` outside 0-4."""
+    if not (0 <= row < CUBE_GRID and 0 <= col < CUBE_GRID):
+        raise ValueError(f"the cube grid has rows and columns 0-{CUBE_GRID - 1}, got ({row}, {col})")
+    (x0, x1), (y0, y1) = CUBE_AREA_M
+    step_x, step_y = (x1 - x0) / (CUBE_GRID - 1), (y1 - y0) / (CUBE_GRID - 1)
+    return (x0 + row * step_x, y1 - col * step_y)
+
+
 #: TCP at (0.55, 0, 0.35) m, gripper pointing straight down, fingers closing along the base y axis
 DEFAULT_START_JOINTS_RAD = (2.81941, -1.81068, 2.10227, -1.86238, -1.5708, 1.24862)
 
@@ -134,6 +164,11 @@ class BoxSpec(BaseModel):
         """The size of this box's shape."""
         return BOX_GEOMETRY[self.shape]
 
+    @property
+    def name(self) -> str:
+        """What a prompt calls this box: its colour, or "cardboard" for the cardboard box (which shows no colour)."""
+        return "cardboard" if self.shape == "cardboard" else self.color
+
     @model_validator(mode="after")
     def _check(self) -> Self:
         hx, hy = self.geometry.half_outer_m
@@ -180,6 +215,15 @@ class Scenario(BaseModel):
                     f"the {self.box.shape} box at ({bx:.3f}, {by:.3f}) m"
                 )
         return self
+
+    def prompt(self, cube_color: str | None = "first") -> str:
+        """The reference task prompt for this scene: "Pick up the [colour] cube and put it in the [box] box."
+
+        ``cube_color``: the cube to name; ``"first"`` = the scenario's first cube; ``None`` = name no colour (the
+        reference's T6). The box is named as it looks (:attr:`BoxSpec.name`)."""
+        color = self.cubes[0].color if cube_color == "first" else cube_color
+        cube = f"{color} cube" if color else "cube"
+        return f"Pick up the {cube} and put it in the {self.box.name} box."
 
     def cube(self, color: CubeColor) -> CubeSpec:
         """The cube of that colour. Raises ``KeyError`` if the scenario has none."""

@@ -28,6 +28,7 @@ from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
+    ClockTick,
     EpisodeEvent,
     FrameSet,
     GripperCommand,
@@ -293,6 +294,13 @@ EPISODE_EVENTS: Topic[EpisodeEvent] = Topic(
     EVENT,
     "episode started / stopped, published by the recorder",
 )
+CELL_CLOCK: Topic[ClockTick] = Topic(
+    "cell.clock",
+    "cell/clock",
+    ClockTick,
+    CONTROL_STREAM,
+    "the cell's time when the twin's simulated clock is the cell's (published by the twin's robot service)",
+)
 DIAG_PING: Topic[Ping] = Topic("diag.ping", "diag/ping", Ping, EVENT, "bus round-trip check: requests")
 DIAG_PONG: Topic[Ping] = Topic(
     "diag.pong", "diag/pong", Ping, EVENT, "bus round-trip check: echoes of diag/ping"
@@ -313,6 +321,7 @@ TOPICS: dict[str, Topic[Any]] = _table(
     POLICY_ACTIONS,
     POLICY_OBSERVATIONS,
     EPISODE_EVENTS,
+    CELL_CLOCK,
     DIAG_PING,
     DIAG_PONG,
 )

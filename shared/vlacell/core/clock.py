@@ -3,10 +3,15 @@
 - ``now_ns()``: wall time, ns since the Unix epoch: message stamps.
 - ``monotonic_ns()``: never jumps backwards: ages, timeouts, rates. On Linux CLOCK_MONOTONIC is shared by all
   processes of a host, so two local processes can compare their readings.
+- ``sleep(seconds)`` (a coroutine, event loop only): wait until that much of *this clock's* time has passed.
+
+:class:`SystemClock` is the host's; :class:`ManualClock` moves when a test says so;
+:class:`~vlacell.core.cellclock.CellClock` follows the cell's clock on the bus (the twin's simulated time).
 """
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from typing import Protocol
@@ -23,6 +28,10 @@ class Clock(Protocol):
         """Monotonic time, ns from an arbitrary origin."""
         ...
 
+    async def sleep(self, seconds: float) -> None:
+        """Wait (on the event loop) until ``seconds`` of this clock's monotonic time have passed."""
+        ...
+
 
 class SystemClock:
     """The host's clocks (``time.time_ns`` / ``time.monotonic_ns``)."""
@@ -32,6 +41,9 @@ class SystemClock:
 
     def monotonic_ns(self) -> int:
         return time.monotonic_ns()
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds))
 
 
 class ManualClock:
@@ -52,6 +64,12 @@ class ManualClock:
     def monotonic_ns(self) -> int:
         with self._lock:
             return self._mono_ns
+
+    async def sleep(self, seconds: float) -> None:
+        """Wait until the clock has been advanced by ``seconds`` (polls every millisecond of wall time)."""
+        target = self.monotonic_ns() + round(seconds * 1e9)
+        while self.monotonic_ns() < target:  # noqa: ASYNC110 - advanced from any thread, without a loop
+            await asyncio.sleep(0.001)
 
     def advance(self, delta_ns: int) -> None:
         """Move time forward by ``delta_ns`` (>= 0). Raises ``ValueError`` for a negative step."""

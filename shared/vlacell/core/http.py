@@ -22,11 +22,12 @@ from fastapi import APIRouter, FastAPI
 from fastapi.responses import JSONResponse, PlainTextResponse
 
 from vlacell.core import __version__
+from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.logs import configure_logging
 from vlacell.core.metrics import CONTENT_TYPE, Metric, render
 from vlacell.core.runtime import Service, ServiceRuntime, State, running
-from vlacell.core.settings import ServiceSettings
+from vlacell.core.settings import ClockSource, ServiceSettings
 
 log = logging.getLogger(__name__)
 
@@ -181,11 +182,17 @@ async def serve(runtime: ServiceRuntime, app: FastAPI) -> int:
     return 0
 
 
+def clock_for(settings: ServiceSettings) -> Clock:
+    """The clock ``settings.clock`` names: the host's, or a :class:`CellClock` that follows the bus."""
+    return CellClock() if settings.clock is ClockSource.CELL else SYSTEM_CLOCK
+
+
 def run_service(
-    service: Service, settings: ServiceSettings, *routers: APIRouter, clock: Clock = SYSTEM_CLOCK
+    service: Service, settings: ServiceSettings, *routers: APIRouter, clock: Clock | None = None
 ) -> int:
-    """Process entry point: configure logging, build the runtime and the app (with the service's own
-    ``routers``), serve until SIGTERM/SIGINT. Returns the exit status."""
+    """Process entry point: configure logging, build the runtime (on ``clock``, by default the one the settings
+    name) and the app (with the service's own ``routers``), serve until SIGTERM/SIGINT. Returns the exit
+    status."""
     configure_logging(settings.log_level, settings.log_format, service=service.name, cell=settings.cell)
-    runtime = ServiceRuntime(service, settings, clock=clock)
+    runtime = ServiceRuntime(service, settings, clock=clock if clock is not None else clock_for(settings))
     return asyncio.run(serve(runtime, create_app(runtime, *routers)))

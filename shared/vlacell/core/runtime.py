@@ -17,8 +17,10 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
 
-from vlacell.contracts.messages import Message
+from vlacell.contracts.messages import ClockTick, Message
+from vlacell.contracts.topics import CELL_CLOCK
 from vlacell.core.bus import Bus, Subscription
+from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.metrics import Metric
 from vlacell.core.settings import ServiceSettings
@@ -116,10 +118,15 @@ class ServiceRuntime:
         self._failures: list[str] = []
 
     async def start(self) -> None:
-        """Open the bus and start the service. On failure the bus is closed again and the error re-raised."""
+        """Open the bus and start the service. On failure the bus is closed again and the error re-raised.
+
+        With a :class:`~vlacell.core.cellclock.CellClock`, the clock follows ``cell.clock`` from the bus."""
         self.state = State.STARTING
         try:
             await self.bus.open()
+            clock = self.clock
+            if isinstance(clock, CellClock):
+                self.bus.subscribe(CELL_CLOCK, callback=lambda r: _follow(clock, r.message))
             await self.service.start(self)
         except BaseException:
             self.state = State.FAILED
@@ -189,6 +196,8 @@ class ServiceRuntime:
             Check("bus", self.bus.connected, "connected" if self.bus.connected else "not connected"),
         ]
         checks += [Check("tasks", False, failure) for failure in self._failures]
+        if isinstance(self.clock, CellClock):
+            checks.append(cell_clock_check(self.clock))
         if self.state is State.RUNNING:
             try:
                 checks += self.service.checks(now)
@@ -199,6 +208,26 @@ class ServiceRuntime:
 
     def uptime_s(self) -> float:
         return (self.clock.monotonic_ns() - self.started_monotonic_ns) / 1e9
+
+
+def _follow(clock: CellClock, tick: ClockTick) -> None:
+    """Delivery thread: the cell's time moved on."""
+    clock.advance(tick.header.stamp_ns, real_time_factor=tick.real_time_factor, paused=tick.paused)
+
+
+#: with no tick for this long (host time), the cell's clock counts as stopped (its publisher is gone)
+CELL_CLOCK_SILENCE_S = 5.0
+
+
+def cell_clock_check(clock: CellClock) -> Check:
+    """Readiness: the cell's clock ticks (a twin holding time still for the policy still ticks, paused)."""
+    silence = clock.wall_ns_since_tick()
+    if silence is None:
+        return Check("cell clock", False, "no tick on cell.clock yet (is the twin's robot service running?)")
+    if silence > CELL_CLOCK_SILENCE_S * 1e9:
+        return Check("cell clock", False, f"no tick for {silence / 1e9:.1f} s (the twin stopped)")
+    state = "paused (lockstep)" if clock.paused else f"{clock.real_time_factor:.2f}x real time"
+    return Check("cell clock", True, state)
 
 
 @contextlib.asynccontextmanager

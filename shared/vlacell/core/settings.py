@@ -95,6 +95,14 @@ class BusSettings(BaseModel):
         return config
 
 
+class ClockSource(StrEnum):
+    """Whose time the service runs on: the host's (``system``, a real cell) or the cell's clock on the bus
+    (``cell``: the twin's simulated time, published on ``cell.clock``; see :mod:`vlacell.core.cellclock`)."""
+
+    SYSTEM = "system"
+    CELL = "cell"
+
+
 class LogFormat(StrEnum):
     """``json``: one JSON object per line (for log shippers); ``text``: human-readable."""
 
@@ -103,11 +111,12 @@ class LogFormat(StrEnum):
 
 
 #: Fields every service also reads from the cell-wide ``VLACELL_*`` variables (below its own prefix).
-CELL_WIDE_FIELDS: frozenset[str] = frozenset({"cell", "bus", "log_level", "log_format"})
+CELL_WIDE_FIELDS: frozenset[str] = frozenset({"cell", "bus", "clock", "log_level", "log_format"})
 
 
 class _CellWideEnv(EnvSettingsSource):
-    """``VLACELL_CELL``, ``VLACELL_BUS__*``, ``VLACELL_LOG_*``: one value for every service of a host."""
+    """``VLACELL_CELL``, ``VLACELL_BUS__*``, ``VLACELL_CLOCK``, ``VLACELL_LOG_*``: one value for every service of a
+    host."""
 
     def __init__(self, settings_cls: type[BaseSettings]) -> None:
         super().__init__(settings_cls, env_prefix="VLACELL_", env_nested_delimiter="__")
@@ -133,6 +142,10 @@ class ServiceSettings(BaseSettings):
     cell: str = Field(default="default", description="cell name: prefixes every key expression")
     instance: str = Field(default="", description="instance name in liveliness tokens (default: Zenoh id)")
     bus: BusSettings = BusSettings()
+    clock: ClockSource = Field(
+        default=ClockSource.SYSTEM,
+        description="system: the host's clock; cell: the twin's simulated time from the bus (use_sim_time)",
+    )
     http_host: str = "127.0.0.1"
     http_port: int = Field(default=8000, ge=0, le=65535, description="0 = pick a free port")
     log_level: str = "INFO"

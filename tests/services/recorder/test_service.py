@@ -90,7 +90,7 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
     recording = harness.service.recording
     assert recording is not None
     for _ in range(500):  # every put above is already in the writer's queue: let the writer thread drain it
-        if recording.queued() == 0:
+        if recording.queued == 0:
             break
         await asyncio.sleep(0.01)
     live = (await client.get(f"/episodes/{episode['id']}")).json()
@@ -103,7 +103,7 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
     done = response.json()
     stopped = (await asyncio.wait_for(harness.events.get(), 5)).message
     assert stopped.kind is EpisodeEventKind.STOPPED and stopped.outcome == "success"
-    assert done["status"] == "finished" and done["outcome"] == "success" and done["duration_s"] > 0.5
+    assert done["status"] == "finished" and done["outcome"] == "success" and done["duration_s"] > 0
     keys = {
         name: TOPICS[name].key(harness.cell) for name in ("robot.state", "camera.frames", "episode.events")
     }

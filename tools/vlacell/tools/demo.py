@@ -45,8 +45,8 @@ class EpisodeResult:
 
 
 def task_for(scenario: Scenario) -> str:
-    """The prompt naming the scenario's (first) cube and its box."""
-    return f"Pick up the {scenario.cubes[0].color} cube and put it in the {scenario.box.color} box."
+    """The prompt naming the scenario's (first) cube and its box (as it looks: "cardboard" has no colour)."""
+    return scenario.prompt()
 
 
 async def run_episode(bus: Bus, recorder_url: str, index: int, seed: int, timeout_s: float) -> EpisodeResult:

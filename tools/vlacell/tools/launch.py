@@ -61,6 +61,10 @@ class CellPlan:
     recordings_dir: Path = Path("recordings")
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     log_level: str = "INFO"
+    #: the twin's simulated time is the cell's time (every service follows ``cell.clock``), or the host's
+    clock: str = "cell"
+    #: the twin runs as fast as the cores allow and holds its time while a requested chunk is late
+    lockstep: bool = False
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.services) - set(SERVICES))
@@ -71,7 +75,8 @@ class CellPlan:
 def service_args(name: str, plan: CellPlan) -> list[str]:
     """The service-specific arguments ``vlacell up`` gives ``name`` (before ``plan.extra_args``)."""
     if name == "robot":
-        return ["--action-mapping.linear-scale-mps", str(TWIN_LINEAR_SCALE_MPS)]
+        lockstep = ["--lockstep", "--no-realtime"] if plan.lockstep else []
+        return ["--action-mapping.linear-scale-mps", str(TWIN_LINEAR_SCALE_MPS), *lockstep]
     if name == "camera":
         return ["--config-file", str(twin_camera_config())]
     if name == "recorder":
@@ -147,7 +152,8 @@ class Cell:
         for name in (["router"] if self.plan.router else []) + list(self.plan.services):
             port = self.plan.http_ports.get(name) or free_tcp_port()
             argv = [sys.executable, "-m", "vlacell.tools.cli", name, "--cell", self.plan.cell, "--http-port", str(port),
-                    "--log-level", self.plan.log_level, *self._bus_args(name, started), *service_args(name, self.plan),
+                    "--log-level", self.plan.log_level, *self._bus_args(name, started),
+                    *([] if name == "router" else ["--clock", self.plan.clock]), *service_args(name, self.plan),
                     *self.plan.extra_args.get(name, ())]  # fmt: skip
             log_path = self.plan.log_dir / f"{name}.log"
             with log_path.open("wb") as sink:

@@ -1,4 +1,4 @@
-"""``python -m vlacell.camera``: the camera service on its own (the same as ``vlacell camera``, without the tools layer)."""
+"""``python -m vlacell.camera``: the camera service alone (as ``vlacell camera``, without the tools layer)."""
 
 import sys
 

@@ -30,12 +30,16 @@ from vlacell.camera.sync import Assembly, ProcessedFrame, assemble, frame_age_ns
 from vlacell.contracts.messages import CameraFrame, FrameSet, Header, PixelFormat
 from vlacell.contracts.topics import CAMERA_FRAMES
 from vlacell.core.bus import BusError, Publisher
+from vlacell.core.cellclock import CellClock
 from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime
 from vlacell.core.shutdown import ShutdownWatch
 
 log = logging.getLogger(__name__)
+
+#: on the cell's clock, how often (host seconds) a waiting tick checks whether the twin holds the time
+HELD_POLL_S = 0.02
 
 #: capture-to-publish latencies kept per camera (for /metrics and benchmarks)
 LATENCY_WINDOW = 4096
@@ -72,6 +76,7 @@ class CameraService(Service):
         self.ticks_skipped = 0
         self.last_assembly: Assembly | None = None
         self.last_publish_monotonic_ns: int | None = None
+        self._published_seq: dict[str, int] = {}  # camera -> sequence of its frame in the last published set
         #: per camera: publish time minus capture time of every frame published (ns, newest last)
         self.latency_ns: dict[str, deque[int]] = {c.name: deque(maxlen=LATENCY_WINDOW) for c in self.cameras}
 
@@ -126,14 +131,38 @@ class CameraService(Service):
         tick = 0
         while True:
             tick += 1
-            late_ns = clock.monotonic_ns() - (start_ns + tick * period_ns)
+            due_ns = start_ns + tick * period_ns
+            late_ns = clock.monotonic_ns() - due_ns
             if late_ns < 0:
-                await asyncio.sleep(-late_ns / 1e9)
+                if isinstance(clock, CellClock):
+                    await self._until_tick_or_held(clock, due_ns)
+                else:
+                    await clock.sleep(-late_ns / 1e9)
             elif late_ns > period_ns:  # the loop was held up: skip the ticks that are gone
                 skipped = late_ns // period_ns
                 tick += skipped
                 self.ticks_skipped += skipped
             self.publish_once()
+
+    async def _until_tick_or_held(self, clock: CellClock, due_ns: int) -> None:
+        """On the cell's clock: wait until its time reaches the tick. While the twin holds the time for the
+        policy (lockstep), a tick would never come: publish as soon as every required camera has a frame newer
+        than the last set (the frames the twin rendered just before it stopped the time)."""
+        while True:
+            try:
+                await asyncio.wait_for(clock.sleep_until(due_ns), HELD_POLL_S)
+                return
+            except TimeoutError:
+                if clock.paused and self._fresh_frames():
+                    return
+
+    def _fresh_frames(self) -> bool:
+        """Whether every required camera's newest frame is newer than the one in the last published set."""
+        for name in self._required:
+            latest = self.workers[name].latest()
+            if latest is None or latest.sequence <= self._published_seq.get(name, -1):
+                return False
+        return True
 
     def publish_once(self) -> FrameSet:
         """Assemble and publish one frame set now (the publisher task's tick; tests call it directly)."""
@@ -156,6 +185,7 @@ class CameraService(Service):
         published_ns = clock.now_ns()
         for frame in assembly.frames:
             self.workers[frame.camera].mark_published(frame.sequence)
+            self._published_seq[frame.camera] = frame.sequence
             self.latency_ns[frame.camera].append(published_ns - frame.capture_ns)
         self.sets_published += 1
         self.sets_incomplete += 0 if assembly.complete else 1

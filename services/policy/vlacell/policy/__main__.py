@@ -1,4 +1,4 @@
-"""``python -m vlacell.policy``: the policy service on its own (the same as ``vlacell policy``, without the tools layer)."""
+"""``python -m vlacell.policy``: the policy service alone (as ``vlacell policy``, without the tools layer)."""
 
 import sys
 

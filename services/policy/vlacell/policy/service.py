@@ -40,6 +40,7 @@ from vlacell.contracts.topics import (
     topic,
 )
 from vlacell.core.bus import Publisher, Subscription
+from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime, freshness
@@ -97,9 +98,11 @@ class PolicyService(Service):
         self._runner_lock = asyncio.Lock()
         self._warn = RateLimitedLog(log)
         self._subs: dict[str, Subscription[Any]] = {}
+        self._clock: Clock = SYSTEM_CLOCK
         self._pubs: dict[str, Publisher[Any]] = {}
 
     async def start(self, runtime: ServiceRuntime) -> None:
+        self._clock = runtime.clock
         try:
             await asyncio.to_thread(self.runner.load)
         except (RunnerError, ImportError, OSError) as exc:
@@ -233,8 +236,8 @@ class PolicyService(Service):
             async with self._runner_lock:
                 t0 = time.perf_counter()
                 output = await asyncio.to_thread(self.runner.infer, policy_input)
-                if self.settings.added_latency_ms:
-                    await asyncio.sleep(self.settings.added_latency_ms / 1000)
+                if self.settings.added_latency_ms:  # a slower model's timing, in the cell's time
+                    await self._clock.sleep(self.settings.added_latency_ms / 1000)
                 self.latency["inference"].add((time.perf_counter() - t0) * 1000)
         except Rejected as exc:
             self._reject(exc.reason, str(exc))

@@ -1,4 +1,4 @@
-"""``python -m vlacell.recorder``: the recorder service on its own (the same as ``vlacell recorder``, without the tools layer)."""
+"""``python -m vlacell.recorder``: the recorder service alone (as ``vlacell recorder``, without the tools layer)."""
 
 import sys
 

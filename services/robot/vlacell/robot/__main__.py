@@ -1,4 +1,4 @@
-"""``python -m vlacell.robot``: the robot service on its own (the same as ``vlacell robot``, without the tools layer)."""
+"""``python -m vlacell.robot``: the robot service alone (as ``vlacell robot``, without the tools layer)."""
 
 import sys
 

@@ -104,9 +104,23 @@ class ControlLoop:
         gains: ModeGains = ModeGains(),
         realtime: bool = True,
         clock: Clock = SYSTEM_CLOCK,
+        gate: Callable[[int], bool] | None = None,
+        on_hold: Callable[[int], None] | None = None,
+        gate_timeout_s: float = 30.0,
     ) -> None:
+        """``clock``: the host's clock (pacing in ``realtime`` mode, liveness). ``gate(now_ns)``: lockstep; while
+        it answers True after a tick, the simulation is not stepped (the cell's time stands still) until it
+        answers False, a command arrives, :meth:`wake` is called, or ``gate_timeout_s`` of host time passed;
+        ``on_hold(now_ns)`` is called every 10 ms of host time meanwhile (the service publishes a paused
+        clock)."""
         self.backend = backend
         self._clock = clock
+        self._gate = gate
+        self._on_hold = on_hold
+        self._gate_timeout_s = gate_timeout_s
+        self._woken = threading.Event()
+        self.held_ns = 0  # host time spent holding the cell's time for the gate
+        self.gate_timeouts = 0
         self.limits = limits
         self.executor = executor
         self.mapping = mapping
@@ -161,6 +175,8 @@ class ControlLoop:
         try:
             while not self._stop.is_set():
                 state = self.tick()
+                if self._gate is not None:
+                    self._hold(state.stamp_ns)
                 self.backend.wait_cycle()
                 if self._realtime:
                     stamp0 = state.stamp_ns if stamp0 is None else stamp0
@@ -181,6 +197,39 @@ class ControlLoop:
             finally:
                 # The backend's resources can be thread-bound (the twin's OpenGL contexts): close it here.
                 self.backend.close()
+
+    def wake(self) -> None:
+        """Any thread: re-ask the gate now (a chunk arrived)."""
+        self._woken.set()
+
+    def _hold(self, now_ns: int) -> None:
+        """Control thread: keep the simulation at ``now_ns`` while the gate asks for it (see ``__init__``)."""
+        assert self._gate is not None
+        start = self._clock.monotonic_ns()
+        deadline = start + round(self._gate_timeout_s * 1e9)
+        while self._gate(now_ns) and not self._stop.is_set():
+            with self.mailbox.lock:  # a command (e-stop first) is handled by the next tick, without delay
+                box = self.mailbox
+                if (
+                    box.estop
+                    or box.estop_reset
+                    or box.twist
+                    or box.pose
+                    or box.joint
+                    or box.calls
+                    or box.hold
+                ):
+                    break
+            if self._clock.monotonic_ns() >= deadline:
+                self.gate_timeouts += 1
+                log.error("lockstep: the policy did not answer in time; the simulation goes on",
+                          extra={"timeout_s": self._gate_timeout_s})  # fmt: skip
+                break
+            if self._on_hold is not None:
+                self._on_hold(now_ns)
+            self._woken.wait(0.01)
+            self._woken.clear()
+        self.held_ns += self._clock.monotonic_ns() - start
 
     # -- one tick -------------------------------------------------------------------------------------
 

@@ -18,6 +18,8 @@ from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
+    ClockTick,
+    ControlMode,
     EpisodeEvent,
     EpisodeEventKind,
     GripperCommand,
@@ -33,6 +35,7 @@ from vlacell.contracts.messages import (
 from vlacell.contracts.scenario import Scenario
 from vlacell.contracts.topics import (
     CAMERA_DEVICE,
+    CELL_CLOCK,
     EPISODE_EVENTS,
     POLICY_ACTIONS,
     ROBOT_CHUNK_REQUEST,
@@ -45,8 +48,11 @@ from vlacell.contracts.topics import (
     SIM_TASK,
 )
 from vlacell.core.bus import Publisher
+from vlacell.core.clock import SYSTEM_CLOCK, Clock
+from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime
+from vlacell.core.settings import ClockSource
 from vlacell.robot.backends.base import RobotBackend, make_backend
 from vlacell.robot.control import ControlLoop, Tick
 from vlacell.robot.executor import ActionExecutor
@@ -76,6 +82,40 @@ class SimulatedCell(Protocol):
     def scenario_seed(self) -> int | None: ...
 
 
+class RealTimeFactor:
+    """Simulated seconds per host second over the last second or more (control thread only)."""
+
+    WINDOW_NS = 1_000_000_000
+
+    def __init__(self) -> None:
+        self._base: tuple[int, int] | None = None  # (simulated ns, host ns) at the window's start
+        self.value = 0.0
+        self._below_since_ns: int | None = None
+        self._host_ns = 0
+
+    def add(self, sim_ns: int, host_ns: int) -> float:
+        """A tick at simulated ``sim_ns`` and host ``host_ns``; returns the current factor."""
+        self._host_ns = host_ns
+        if self._base is None:
+            self._base = (sim_ns, host_ns)
+            return self.value
+        sim0, host0 = self._base
+        if host_ns - host0 >= self.WINDOW_NS:
+            self.value = max(0.0, (sim_ns - sim0) / (host_ns - host0))
+            self._base = (sim_ns, host_ns)
+            if self.value < 0.95:
+                self._below_since_ns = host_ns if self._below_since_ns is None else self._below_since_ns
+            else:
+                self._below_since_ns = None
+        return self.value
+
+    @property
+    def below_real_time_s(self) -> float:
+        """How long (host seconds) the factor has stayed below 0.95."""
+        since = self._below_since_ns
+        return 0.0 if since is None else (self._host_ns - since) / 1e9
+
+
 def _vec3(a: Any) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
@@ -85,8 +125,17 @@ class RobotService(Service):
 
     name = "robot"
 
-    def __init__(self, settings: RobotSettings, backend: RobotBackend | None = None) -> None:
+    def __init__(
+        self,
+        settings: RobotSettings,
+        backend: RobotBackend | None = None,
+        *,
+        host_clock: Clock = SYSTEM_CLOCK,
+    ) -> None:
+        """``host_clock``: the host's time, for pacing the twin to wall time and the control loop's liveness
+        (the cell's time is the backend's: the twin's simulated clock, or the controller's)."""
         self.settings = settings
+        self._host_clock = host_clock
         self.backend = backend if backend is not None else make_backend(settings.backend)
         self.executor = ActionExecutor(settings.merge_strategy, settings.chunk_request_threshold)
         self.loop: ControlLoop | None = None
@@ -102,6 +151,9 @@ class RobotService(Service):
         self.episode_resets = 0
         self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
         self._fresh_after_ns: int | None = None
+        self._awaiting_chunk = False  # a chunk request went out and no chunk was accepted since
+        self._rtf = RealTimeFactor()
+        self._rtf_warn = RateLimitedLog(log, interval_s=30.0)
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -110,12 +162,18 @@ class RobotService(Service):
 
     async def start(self, runtime: ServiceRuntime) -> None:
         bus = runtime.bus
+        if self.settings.clock is ClockSource.CELL and not isinstance(self.backend, SimulatedCell):
+            raise RuntimeError(
+                "clock=cell makes the twin's simulated time the cell's; a real robot runs on the host's clock "
+                "(set clock=system)"
+            )
         await asyncio.to_thread(self.backend.connect)
         self._pubs = {
             "state": bus.publisher(ROBOT_STATE),
             "request": bus.publisher(ROBOT_CHUNK_REQUEST),
         }
         if self.sim is not None:
+            self._pubs["clock"] = bus.publisher(CELL_CLOCK)
             self._pubs["scene"] = bus.publisher(SIM_SCENE)
             self._pubs["task"] = bus.publisher(SIM_TASK)
             unknown = set(self.settings.camera_rates_hz) - set(self.sim.camera_names)
@@ -134,7 +192,10 @@ class RobotService(Service):
             self._on_tick,
             action_names=self.settings.action_names,
             realtime=self.settings.realtime,
-            clock=runtime.clock,
+            clock=self._host_clock,
+            gate=self._lockstep_hold if self.settings.lockstep else None,
+            on_hold=self._publish_paused,
+            gate_timeout_s=self.settings.lockstep_timeout_s,
         )
         self.loop.start()
         runtime.consume(bus.subscribe(ROBOT_TWIST), self._on_twist, "consume-robot.twist")
@@ -257,9 +318,32 @@ class RobotService(Service):
         self.chunks_received += 1
         if result.dropped_past:
             log.info("chunk steps already past dropped", extra={"dropped": result.dropped_past})
+        self._awaiting_chunk = False
         box = self._box()
         with box.lock:
             box.chunk_mode = True
+        self.loop.wake()
+
+    # -- lockstep (control thread) ---------------------------------------------------------------------
+
+    def _lockstep_hold(self, now: int) -> bool:
+        """Hold the cell's time at ``now``: the policy was asked for a chunk, none came, the queue has no step
+        left, and ``lockstep_budget_ms`` of simulated time passed since the request (the latency the policy is
+        granted). A twin waiting for the first chunk of an episode holds too; an e-stop never waits."""
+        loop = self.loop
+        if loop is None or loop.estop_reason or not self._awaiting_chunk:
+            return False
+        if self._fresh_after_ns is None and loop.mode is not ControlMode.CHUNK:
+            return False
+        if self.executor.remaining_steps(now) > 0:
+            return False
+        return now >= self._last_request_ns + round(self.settings.lockstep_budget_ms * 1e6)
+
+    def _publish_paused(self, now: int) -> None:
+        """While the time is held: tell the cell (its clock is paused, not gone)."""
+        pub = self._pubs.get("clock")
+        if pub is not None:
+            pub.put(ClockTick(header=pub.header(stamp_ns=now), real_time_factor=0.0, paused=True))
 
     # -- publishing (control thread) -------------------------------------------------------------------
 
@@ -287,6 +371,14 @@ class RobotService(Service):
         pub.put(msg)
         self.latest = msg
         now = state.stamp_ns
+        rtf = self._rtf.add(now, self._host_clock.monotonic_ns())
+        clock_pub = self._pubs.get("clock")
+        if clock_pub is not None:
+            clock_pub.put(ClockTick(header=clock_pub.header(stamp_ns=now), real_time_factor=rtf))
+            if self.settings.realtime and self._rtf.below_real_time_s > 5.0:
+                self._rtf_warn.warning("rtf", "the twin runs below real time: the cell's time is its simulated "
+                                       "time, so behaviour is unchanged, but episodes take longer",
+                                       real_time_factor=round(rtf, 2))  # fmt: skip
         self._maybe_request_chunk(now)
         sim = self.sim
         if sim is None:
@@ -323,6 +415,7 @@ class RobotService(Service):
             return
         self._last_chunk_seen = self.chunks_received
         self._last_request_ns = now
+        self._awaiting_chunk = True
         pub = self._pubs["request"]
         pub.put(ChunkRequest(header=pub.header(stamp_ns=now), remaining_steps=self.executor.remaining_steps(now),
                              remaining_s=self.executor.remaining_s(now),
@@ -337,7 +430,7 @@ class RobotService(Service):
         if loop.error:
             return [Check("control", False, loop.error)]
         period_ns = self.backend.control_period_s * 1e9
-        age_ns = now_monotonic_ns - loop.last_tick_monotonic_ns
+        age_ns = self._host_clock.monotonic_ns() - loop.last_tick_monotonic_ns  # host time: thread liveness
         fresh = loop.ticks > 0 and age_ns < self.settings.tick_stale_periods * max(period_ns, 1e6)
         checks = [Check("control", fresh, f"{loop.ticks} ticks, last {age_ns / 1e6:.0f} ms ago")]
         estop = loop.estop_reason
@@ -356,6 +449,20 @@ class RobotService(Service):
             "vlacell_robot_starved_ticks_total", "counter", "chunk-mode ticks with no action step due"
         )
         applied = Metric("vlacell_robot_steps_applied_total", "counter", "chunk steps that became current")
+        rtf = Metric("vlacell_robot_real_time_factor", "gauge", "simulated seconds per wall second (twin)")
+        held = Metric(
+            "vlacell_robot_lockstep_held_seconds_total",
+            "counter",
+            "host seconds the twin held time for the policy",
+        )
+        held_out = Metric(
+            "vlacell_robot_lockstep_timeouts_total",
+            "counter",
+            "lockstep holds ended by the timeout, not a chunk",
+        )
+        rtf.add(self._rtf.value)
+        held.add(self.loop.held_ns / 1e9 if self.loop else 0.0)
+        held_out.add(self.loop.gate_timeouts if self.loop else 0)
         ticks.add(self.loop.ticks if self.loop else 0)
         chunk_ticks.add(self.loop.chunk_ticks if self.loop else 0)
         starved.add(self.loop.starved_ticks if self.loop else 0)
@@ -363,4 +470,4 @@ class RobotService(Service):
         chunks.add(self.chunks_received)
         late.add(self.executor.dropped_late)
         frames.add(self.frames_published)
-        return [ticks, chunks, late, frames, chunk_ticks, starved, applied]
+        return [ticks, chunks, late, frames, chunk_ticks, starved, applied, rtf, held, held_out]

@@ -35,6 +35,19 @@ class RobotSettings(ServiceSettings):
     chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
+    lockstep: bool = Field(
+        default=False,
+        description="twin: hold the simulated time while a requested chunk is late (evaluation, data collection)",
+    )
+    lockstep_budget_ms: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=60_000,
+        description="lockstep: simulated time a request may take before the hold",
+    )
+    lockstep_timeout_s: float = Field(
+        default=30.0, gt=0.0, le=3600, description="lockstep: host seconds to hold before going on regardless"
+    )
     camera_rate_hz: float = Field(default=30.0, gt=0.0, le=120.0, description="twin camera device streams")
     camera_rates_hz: dict[str, float] = Field(
         default_factory=dict, description='per-camera override of camera_rate_hz, e.g. {"wrist": 15}'

@@ -16,6 +16,7 @@ from vlacell.contracts.messages.base import (
     registered,
 )
 from vlacell.contracts.messages.camera import CameraFrame, FrameSet, PixelFormat
+from vlacell.contracts.messages.clock import ClockTick
 from vlacell.contracts.messages.codec import (
     DecodeError,
     decode,
@@ -43,6 +44,7 @@ __all__ = [
     "ArraySpec",
     "CameraFrame",
     "ChunkRequest",
+    "ClockTick",
     "ControlMode",
     "DecodeError",
     "EpisodeEvent",

@@ -1,1 +1,1 @@
-"""Policy runners behind one interface (registry names: ``lerobot``, ``scripted``)."""
+"""Policy runners behind one interface (registry names: ``lerobot``, ``scripted``, ``random``)."""

@@ -91,7 +91,11 @@ class RunnerConfig(BaseModel):
 
 RUNNERS: Registry[RunnerConfig, Callable[[Any], PolicyRunner]] = Registry(
     "policy runner",
-    {"lerobot": "vlacell.policy.runners.lerobot", "scripted": "vlacell.policy.runners.scripted"},
+    {
+        "lerobot": "vlacell.policy.runners.lerobot",
+        "random": "vlacell.policy.runners.random",
+        "scripted": "vlacell.policy.runners.scripted",
+    },
     UnknownRunnerError,
 )
 

@@ -10,6 +10,11 @@ the cube is slower (``descend_speed_mps``) and guarded (it pauses while the TCP 
 twin's wrist servos lag a fast vertical move, tilting the TCP by a few degrees. A cube that slips out, or a
 grasp that closes on nothing, sends the machine back to the approach.
 
+Which cube: the one whose colour the task names. A task naming no colour (the reference's T6: "Pick up the cube
+and put it in the blue box.") among several cubes takes the cube nearest the TCP when the task began, and keeps
+it for the whole task (declared, deterministic). Which box: the one there is, checked against the task's name for
+it (its colour, or "cardboard" for the cardboard box).
+
 Output: the reference layout (:data:`~vlacell.contracts.reference.REFERENCE_ACTION_NAMES`): ``linear_*.vel`` and
 ``angular_*.vel`` normalised to [-1, 1] by ``linear_scale_mps`` / ``angular_scale_radps``, ``gripper.pos``
 1.0 (close) or 0.0 (open). The robot's ``ActionMapping`` must use the same scales. Frames: robot base frame,
@@ -114,6 +119,7 @@ class ScriptedRunner(PolicyRunner):
         self.phase = Phase.APPROACH
         self._close_started_ns: int | None = None
         self._task: str | None = None
+        self._chosen: str | None = None  # the cube taken when the task names no colour (its object name)
 
     def load(self) -> None:
         """Nothing to load (no weights)."""
@@ -123,6 +129,7 @@ class ScriptedRunner(PolicyRunner):
         self.phase = Phase.APPROACH
         self._close_started_ns = None
         self._task = None
+        self._chosen = None
 
     def info(self) -> dict[str, Any]:
         """Type, chunk size, step period, scales, phase and the features it reads and writes."""
@@ -150,19 +157,30 @@ class ScriptedRunner(PolicyRunner):
         if observation.task != self._task:
             self.reset()
             self._task = observation.task
-        cube, box = self._targets(observation.task, observation.scene.objects)
         tcp, quat, grip = state[:3], state[3:] / np.linalg.norm(state[3:]), observation.gripper_position_m
+        cube, box = self._targets(observation.task, observation.scene.objects, tcp)
         self._advance(tcp, quat, grip, cube, box, observation.stamp_ns)
         return PolicyOutput(
             self._plan(tcp, quat, cube, box), REFERENCE_ACTION_NAMES, self.config.step_period_s
         )
 
-    def _targets(self, task: str, objects: tuple[ObjectPose, ...]) -> tuple[ObjectPose, ObjectPose]:
-        """The cube and box the task names (or the only one there is). Raises :class:`RunnerError`."""
-        cube_color, box_color = parse_task(task)
+    def _targets(self, task: str, objects: tuple[ObjectPose, ...], tcp: Vec) -> tuple[ObjectPose, ObjectPose]:
+        """The cube and box the task names (see the module docstring for a task naming no cube colour).
+
+        Raises :class:`RunnerError` when the named cube or box is not in the scene (or is ambiguous)."""
+        cube_color, box_name = parse_task(task)
+        cubes = [o for o in objects if o.kind == "cube"]
+        if cube_color is None and len(cubes) > 1:
+            if self._chosen is None:
+                nearest = min(
+                    cubes, key=lambda o: float(np.linalg.norm(np.array(o.position_m[:2]) - tcp[:2]))
+                )
+                self._chosen = nearest.name
+            cubes = [o for o in cubes if o.name == self._chosen]
         picked = []
-        for kind, color in (("cube", cube_color), ("box", box_color)):
-            found = [o for o in objects if o.kind == kind and (color is None or o.color == color)]
+        for kind, color in (("cube", cube_color), ("box", box_name)):
+            pool = cubes if kind == "cube" else [o for o in objects if o.kind == "box"]
+            found = [o for o in pool if color is None or color in (o.color, o.shape)]
             if len(found) != 1:
                 there = ", ".join(o.color for o in objects if o.kind == kind) or "none"
                 named = f"the {color} {kind}" if color else f"a {kind} (no colour named)"

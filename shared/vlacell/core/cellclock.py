@@ -1,0 +1,138 @@
+"""The cell's time on every service: the twin's simulated clock, followed from the bus (like ROS ``use_sim_time``).
+
+With the twin, the cell runs on its simulated time: frames, robot states and chunks are stamped with it, and
+every staleness check, freshness bound and time limit has to be judged against it too, or a twin that falls
+below real time (a loaded machine, large cameras) makes every frame look stale. The twin's robot service
+publishes its time on ``cell.clock`` (:class:`~vlacell.contracts.messages.ClockTick`) on every control tick;
+:class:`CellClock` follows it. The cell's time then passes faster or slower than the wall clock, and stands
+still while the twin waits for the policy (lockstep), and the cell behaves the same at any real-time factor.
+
+Readings: ``now_ns()`` and ``monotonic_ns()`` are both the newest cell time received (ns since the Unix epoch;
+the twin starts at the host's time and never goes backwards). Before the first tick they read the host's wall
+clock, so a service can start before the twin. ``sleep(s)`` waits until the cell's time has advanced by ``s``.
+
+Threading: :meth:`advance` may be called from any thread (the bus delivers on Zenoh's threads); sleepers live
+on one asyncio loop and are woken through ``call_soon_threadsafe``, at most one wake-up pending at a time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import threading
+import time
+
+from vlacell.core.clock import Clock, SystemClock
+
+
+class CellClock:
+    """See the module docstring. ``fallback`` is read until the first tick (the host's clock by default)."""
+
+    def __init__(self, fallback: Clock | None = None) -> None:
+        self._fallback: Clock = fallback if fallback is not None else SystemClock()
+        self._lock = threading.Lock()
+        self._now_ns: int | None = None
+        self._last_tick_wall_ns: int | None = None
+        self._real_time_factor = 0.0
+        self._paused = False
+        self._ticks = 0
+        self._sleepers: list[tuple[int, int, asyncio.Future[None]]] = []
+        self._ids = itertools.count()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wake_pending = False
+
+    # -- readings ---------------------------------------------------------------------------------------
+
+    @property
+    def started(self) -> bool:
+        """Whether a tick has arrived (before that, readings are the fallback clock's)."""
+        return self._now_ns is not None
+
+    def now_ns(self) -> int:
+        now = self._now_ns
+        return self._fallback.now_ns() if now is None else now
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns()
+
+    @property
+    def real_time_factor(self) -> float:
+        """The twin's last reported simulated seconds per wall second."""
+        return self._real_time_factor
+
+    @property
+    def paused(self) -> bool:
+        """Whether the twin last reported holding time still (lockstep)."""
+        return self._paused
+
+    @property
+    def ticks(self) -> int:
+        return self._ticks
+
+    def wall_ns_since_tick(self) -> int | None:
+        """Host nanoseconds since the last tick arrived (None before the first)."""
+        last = self._last_tick_wall_ns
+        return None if last is None else time.monotonic_ns() - last
+
+    # -- following ---------------------------------------------------------------------------------------
+
+    def advance(self, stamp_ns: int, *, real_time_factor: float = 0.0, paused: bool = False) -> None:
+        """The cell's time is now ``stamp_ns`` (an older stamp is ignored: the clock never goes back). Any
+        thread."""
+        with self._lock:
+            self._ticks += 1
+            self._last_tick_wall_ns = time.monotonic_ns()
+            self._real_time_factor = real_time_factor
+            self._paused = paused
+            if self._now_ns is not None and stamp_ns <= self._now_ns:
+                return
+            self._now_ns = stamp_ns
+            due = bool(self._sleepers) and self._sleepers[0][0] <= stamp_ns
+            wake = due and not self._wake_pending
+            if wake:
+                self._wake_pending = True
+            loop = self._loop
+        if wake and loop is not None:
+            try:
+                loop.call_soon_threadsafe(self._wake)
+            except RuntimeError:  # the loop is closed: no sleeper is left to wake
+                with self._lock:
+                    self._wake_pending = False
+
+    def _wake(self) -> None:
+        with self._lock:
+            self._wake_pending = False
+            now = self._now_ns
+            due: list[asyncio.Future[None]] = []
+            while self._sleepers and now is not None and self._sleepers[0][0] <= now:
+                due.append(heapq.heappop(self._sleepers)[2])
+        for future in due:
+            if not future.done():
+                future.set_result(None)
+
+    async def sleep(self, seconds: float) -> None:
+        """Wait until the cell's time has advanced by ``seconds``. Before the first tick, the fallback clock's
+        time counts (so a service waits in wall time for a twin that is not there yet)."""
+        if not self.started:
+            await self._fallback.sleep(seconds)
+            return
+        await self.sleep_until(self.now_ns() + round(max(0.0, seconds) * 1e9))
+
+    async def sleep_until(self, stamp_ns: int) -> None:
+        """Wait until the cell's time reaches ``stamp_ns`` (returns at once if it has)."""
+        loop = asyncio.get_running_loop()
+        with self._lock:
+            self._loop = loop
+            if self._now_ns is not None and self._now_ns >= stamp_ns:
+                return
+            future: asyncio.Future[None] = loop.create_future()
+            heapq.heappush(self._sleepers, (stamp_ns, next(self._ids), future))
+        try:
+            await future
+        finally:
+            if not future.done():
+                future.cancel()
+            with self._lock:
+                self._sleepers = [s for s in self._sleepers if s[2] is not future]
+                heapq.heapify(self._sleepers)

@@ -1,0 +1,213 @@
+"""Scoring a trial from the twin's privileged signals, and the report's statistics. Pure functions.
+
+A trial is watched through ``sim.task`` (per cube: held between both finger pads off the table; resting inside
+the box) and ``sim.scene`` (object poses), on the cell's clock. The reference's definitions:
+
+- **pick**: the cube was lifted and kept gripped along the trajectory: held without a break for at least
+  :data:`MIN_HOLD_S` of cell time (a recovery counts: any such hold does);
+- **place**: the cube ends inside the box (counted over all trials: a failed pick is a failed place);
+- **PASP**: place after a successful pick (places among the picked trials).
+
+Per kind of test: ``pick_place`` scores the named cube; ``choice`` (no colour named) scores the cube taken, the
+first one held for :data:`MIN_HOLD_S`, and records its colour; ``compliance`` scores the cube taken and whether it
+is the named one (``correct``, and ``correct_place`` when the named cube ends in the box); ``found_box`` adds
+whether the held cube was carried over the box's footprint (grown by :data:`FOUND_MARGIN_M`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from vlacell.contracts.messages import SceneState, TaskStatus
+from vlacell.contracts.scenario import BOX_GEOMETRY
+from vlacell.tools.evaluation.plan import Score, Trial
+
+#: a pick needs the cube held without a break for this long (s of cell time)
+MIN_HOLD_S = 1.0
+#: "found the box": the held cube's centre came within the box footprint grown by this (m)
+FOUND_MARGIN_M = 0.02
+#: the normal quantile of a two-sided 95 % interval
+Z95 = 1.959963984540054
+
+
+@dataclass
+class TrialWatch:
+    """Follows one trial's signals (feed :meth:`task` and :meth:`scene` in stamp order) and scores it."""
+
+    trial: Trial
+    start_ns: int
+    _held_since: dict[str, int] = field(default_factory=dict)
+    _held_long: set[str] = field(default_factory=set)
+    taken: str | None = None
+    found_box: bool = False
+    _in_box_since: dict[str, int] = field(default_factory=dict)
+    in_box: dict[str, bool] = field(default_factory=dict)
+    last_ns: int = 0
+    _box_xy: tuple[float, float] | None = None
+
+    def task(self, status: TaskStatus) -> None:
+        """A ``sim.task`` sample (its stamp is the cell's time)."""
+        now = status.header.stamp_ns
+        if now < self.start_ns:
+            return
+        self.last_ns = max(self.last_ns, now)
+        for color, held in status.grasped.items():
+            if held:
+                since = self._held_since.setdefault(color, now)
+                if now - since >= MIN_HOLD_S * 1e9 and color not in self._held_long:
+                    self._held_long.add(color)
+                    if self.taken is None:
+                        self.taken = color
+            else:
+                self._held_since.pop(color, None)
+        for color, inside in status.in_box.items():
+            self.in_box[color] = inside
+            if inside:
+                self._in_box_since.setdefault(color, now)
+            else:
+                self._in_box_since.pop(color, None)
+
+    def scene(self, scene: SceneState) -> None:
+        """A ``sim.scene`` sample: is a held cube over the box?"""
+        if scene.header.stamp_ns < self.start_ns:
+            return
+        box = next((o for o in scene.objects if o.kind == "box"), None)
+        if box is None:
+            return
+        self._box_xy = (box.position_m[0], box.position_m[1])
+        geometry = BOX_GEOMETRY[self.trial.scenario.box.shape]
+        for obj in scene.objects:
+            if obj.kind != "cube" or obj.color not in self._held_since:
+                continue
+            dx, dy = obj.position_m[0] - box.position_m[0], obj.position_m[1] - box.position_m[1]
+            if geometry.covers(dx, dy, margin_m=FOUND_MARGIN_M):
+                self.found_box = True
+
+    @property
+    def scored_cube(self) -> str | None:
+        """The cube this trial is scored on: the named one, or (no colour named / compliance) the one taken."""
+        if self.trial.score in (Score.CHOICE, Score.COMPLIANCE):
+            return self.taken
+        return self.trial.target
+
+    def done(self) -> bool:
+        """The task is over early: the scored cube (any cube, while none was taken yet) rests in the box for
+        ``success_hold_s`` and nothing is held."""
+        if self._held_since:  # a cube is still held
+            return False
+        hold_ns = self.trial.success_hold_s * 1e9
+        candidates = [self.scored_cube] if self.scored_cube else list(self._in_box_since)
+        return any(
+            c in self._in_box_since and self.last_ns - self._in_box_since[c] >= hold_ns for c in candidates
+        )
+
+    def result(self) -> TrialScore:
+        """The trial's score now (call at the end)."""
+        cube = self.scored_cube
+        picked = cube is not None and cube in self._held_long
+        placed = cube is not None and self.in_box.get(cube, False)
+        target = self.trial.target
+        return TrialScore(
+            picked=picked,
+            placed=placed,
+            taken=self.taken,
+            correct=None if self.trial.score is not Score.COMPLIANCE else self.taken == target,
+            correct_place=None
+            if self.trial.score is not Score.COMPLIANCE
+            else bool(self.in_box.get(target or "")),
+            found_box=self.found_box if self.trial.score is Score.FOUND_BOX else None,
+            duration_s=max(0, self.last_ns - self.start_ns) / 1e9,
+        )
+
+
+@dataclass(frozen=True)
+class TrialScore:
+    """What a trial scored (``None``: not measured for this kind of test)."""
+
+    picked: bool
+    placed: bool
+    taken: str | None
+    correct: bool | None
+    correct_place: bool | None
+    found_box: bool | None
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Rate:
+    """``k`` of ``n`` with its 95 % Wilson interval, in percent."""
+
+    k: int
+    n: int
+
+    @property
+    def percent(self) -> float | None:
+        return None if self.n == 0 else 100.0 * self.k / self.n
+
+    @property
+    def interval(self) -> tuple[float, float] | None:
+        """The 95 % Wilson score interval (%)."""
+        low_high = wilson(self.k, self.n)
+        return None if low_high is None else (100.0 * low_high[0], 100.0 * low_high[1])
+
+    def as_dict(self) -> dict[str, object]:
+        interval = self.interval
+        return {"k": self.k, "n": self.n, "percent": _r(self.percent),
+                "ci95": None if interval is None else [_r(interval[0]), _r(interval[1])]}  # fmt: skip
+
+
+def _r(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float] | None:
+    """The Wilson score interval of ``k`` successes in ``n`` trials (fractions). ``None`` for ``n == 0``.
+
+    Raises ``ValueError`` unless ``0 <= k <= n``."""
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return None
+    p = k / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class Rates:
+    """The rates of a set of trials: pick, place, PASP, and the kind-specific ones."""
+
+    n: int
+    pick: Rate
+    place: Rate
+    pasp: Rate
+    extra: dict[str, Rate]
+
+    def as_dict(self) -> dict[str, object]:
+        return {"n": self.n, "pick": self.pick.as_dict(), "place": self.place.as_dict(),
+                "pasp": self.pasp.as_dict(), **{k: v.as_dict() for k, v in self.extra.items()}}  # fmt: skip
+
+
+def rates(scores: Sequence[TrialScore], cube_colors: Iterable[str] = ()) -> Rates:
+    """Pick / place / PASP of ``scores``; plus ``correct`` and ``correct_place`` (compliance), ``found_box``, and
+    ``taken_<colour>`` for each of ``cube_colors`` (which cube was taken, among the trials)."""
+    n = len(scores)
+    picked = [s for s in scores if s.picked]
+    extra: dict[str, Rate] = {}
+    for name in ("correct", "correct_place", "found_box"):
+        measured = [getattr(s, name) for s in scores if getattr(s, name) is not None]
+        if measured:
+            extra[name] = Rate(sum(bool(m) for m in measured), len(measured))
+    for color in cube_colors:
+        extra[f"taken_{color}"] = Rate(sum(s.taken == color for s in scores), n)
+    return Rates(
+        n=n,
+        pick=Rate(len(picked), n),
+        place=Rate(sum(s.placed for s in scores), n),
+        pasp=Rate(sum(s.placed for s in picked), len(picked)),
+        extra=extra,
+    )
