@@ -46,6 +46,10 @@ COMMANDS: dict[str, Command] = {
         "vlacell.tools.demo:main",
         "the main job: the cell on the twin, N pick-and-place episodes, MCAP + dataset",
     ),
+    "eval": Command(
+        "vlacell.tools.evaluation.cli:main",
+        "score a policy on the twin: the reference's test plan T1-T9 (or any suite), with a report",
+    ),
     "echo": Command("vlacell.tools.echo:main", "serve the echo service (answers diag/ping) for link checks"),
     "policy": Command(
         "vlacell.policy.main:main",

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from vlacell.contracts.ports import HTTP_PORTS, SERVICES
 from vlacell.contracts.reference import TWIN_ACTION_MAPPING
+from vlacell.core.lifecycle import PARENT_ENV
 from vlacell.core.settings import BusSettings, ZenohMode
 from vlacell.tools.buscheck import free_tcp_port
 from vlacell.tools.status import http_get
@@ -147,7 +148,8 @@ class Cell:
     def start(self) -> None:
         """Start every process (router first). Raises :class:`CellError` if one exits at once."""
         self.plan.log_dir.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+               PARENT_ENV: str(os.getpid())}  # fmt: skip
         started: list[str] = []
         for name in (["router"] if self.plan.router else []) + list(self.plan.services):
             port = self.plan.http_ports.get(name) or free_tcp_port()

@@ -169,6 +169,11 @@ class ControlLoop:
                 log.error("control thread did not stop in time", extra={"timeout_s": timeout_s})
         self._thread = None
 
+    def set_realtime(self, realtime: bool) -> None:
+        """Any thread: pace the backend's clock to wall time (True) or run as fast as it goes (False) from the
+        next tick on (the pacing starts afresh from then)."""
+        self._realtime = realtime
+
     def _run(self) -> None:
         wall0 = self._clock.monotonic_ns()
         stamp0: int | None = None
@@ -178,11 +183,14 @@ class ControlLoop:
                 if self._gate is not None:
                     self._hold(state.stamp_ns)
                 self.backend.wait_cycle()
-                if self._realtime:
-                    stamp0 = state.stamp_ns if stamp0 is None else stamp0
-                    ahead_s = (state.stamp_ns - stamp0 - (self._clock.monotonic_ns() - wall0)) / 1e9
-                    if ahead_s > 0:
-                        time.sleep(ahead_s)
+                if not self._realtime:
+                    stamp0 = None
+                    continue
+                if stamp0 is None:
+                    stamp0, wall0 = state.stamp_ns, self._clock.monotonic_ns()
+                ahead_s = (state.stamp_ns - stamp0 - (self._clock.monotonic_ns() - wall0)) / 1e9
+                if ahead_s > 0:
+                    time.sleep(ahead_s)
         except BackendError as exc:
             self.error = f"backend failed: {exc}"
             log.exception("control loop stopped: backend failed")

@@ -82,6 +82,10 @@ class SimulatedCell(Protocol):
     def scenario_seed(self) -> int | None: ...
 
 
+#: a twin holding its time re-sends its state, cameras and scene this often (host ns)
+HOLD_REFRESH_NS = 100_000_000
+
+
 class RealTimeFactor:
     """Simulated seconds per host second over the last second or more (control thread only)."""
 
@@ -152,6 +156,8 @@ class RobotService(Service):
         self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
         self._fresh_after_ns: int | None = None
         self._awaiting_chunk = False  # a chunk request went out and no chunk was accepted since
+        self._last_request_host_ns = 0
+        self._held_refresh_ns = 0
         self._rtf = RealTimeFactor()
         self._rtf_warn = RateLimitedLog(log, interval_s=30.0)
 
@@ -191,7 +197,7 @@ class RobotService(Service):
             self.settings.action_mapping,
             self._on_tick,
             action_names=self.settings.action_names,
-            realtime=self.settings.realtime,
+            realtime=self.settings.realtime or self.settings.lockstep,  # lockstep: paced while idle
             clock=self._host_clock,
             gate=self._lockstep_hold if self.settings.lockstep else None,
             on_hold=self._publish_paused,
@@ -261,6 +267,9 @@ class RobotService(Service):
         log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind),
                                                   "steps_dropped": dropped})  # fmt: skip
         self._fresh_after_ns = None
+        if self.settings.lockstep and self.loop is not None:
+            # lockstep: as fast as the cores allow inside an episode, paced to wall time between episodes
+            self.loop.set_realtime(event.kind is not EpisodeEventKind.STARTED)
         if event.kind is not EpisodeEventKind.STARTED or event.scenario is None:
             return
         sim = self.sim
@@ -274,8 +283,12 @@ class RobotService(Service):
             scenario = event.scenario.resolve()
 
             def reset(backend: RobotBackend) -> int:
-                """Control thread: reset the scene; the backend's clock right after it (ns)."""
+                """Control thread: reset the scene; the backend's clock right after it (ns). The cameras and the
+                scene are published on the tick that follows (not when their period comes round): a policy (and a
+                twin holding its time for it) must not wait on frames of the old scene."""
                 sim.reset_scenario(scenario)
+                self._next_camera_ns.clear()
+                self._next_scene_ns = 0
                 return backend.read_state().stamp_ns
 
             future = box.run_on_control_thread(reset)
@@ -303,6 +316,7 @@ class RobotService(Service):
                     "chunk from before the scene reset refused",
                     extra={"observation_ns": chunk.observation_stamp_ns},
                 )
+                self._last_request_ns = self._last_request_host_ns = -(1 << 62)  # ask again on the next tick
                 return
             self._fresh_after_ns = None
         if chunk.action_names != self.settings.action_names:
@@ -340,10 +354,22 @@ class RobotService(Service):
         return now >= self._last_request_ns + round(self.settings.lockstep_budget_ms * 1e6)
 
     def _publish_paused(self, now: int) -> None:
-        """While the time is held: tell the cell (its clock is paused, not gone)."""
+        """While the time is held: tell the cell (its clock is paused, not gone), and re-ask the policy when the
+        request interval of host time passed without an answer."""
         pub = self._pubs.get("clock")
         if pub is not None:
             pub.put(ClockTick(header=pub.header(stamp_ns=now), real_time_factor=0.0, paused=True))
+        host_now = self._host_clock.monotonic_ns()
+        sim = self.sim
+        if (
+            sim is not None
+            and self.latest is not None
+            and host_now - self._held_refresh_ns >= HOLD_REFRESH_NS
+        ):
+            self._held_refresh_ns = host_now
+            self._pubs["state"].put(self.latest)
+            self._publish_twin(now, sim, force=True)
+        self._maybe_request_chunk(now)
 
     # -- publishing (control thread) -------------------------------------------------------------------
 
@@ -383,8 +409,14 @@ class RobotService(Service):
         sim = self.sim
         if sim is None:
             return
+        self._publish_twin(now, sim, force=False)
+
+    def _publish_twin(self, now: int, sim: SimulatedCell, *, force: bool) -> None:
+        """Control thread: the twin's cameras, scene and task signals at ``now``: each when its period came round,
+        or all of them with ``force`` (a twin holding its time re-sends them: a stream may drop a message, and a
+        frame lost just before the hold would leave the policy without a fresh one)."""
         for name, cam_pub in self._camera_pubs.items():
-            if now >= self._next_camera_ns.get(name, 0):
+            if force or now >= self._next_camera_ns.get(name, 0):
                 rate = self.settings.camera_rates_hz.get(name, self.settings.camera_rate_hz)
                 self._next_camera_ns[name] = now + int(1e9 / rate)
                 pixels = sim.render(name)
@@ -393,7 +425,7 @@ class RobotService(Service):
                                         width_px=width, height_px=height, pixel_format=PixelFormat.RGB8,
                                         pixels=pixels))  # fmt: skip
                 self.frames_published += 1
-        if now >= self._next_scene_ns:
+        if force or now >= self._next_scene_ns:
             self._next_scene_ns = now + int(1e9 / self.settings.scene_rate_hz)
             scene_pub, task_pub = self._pubs["scene"], self._pubs["task"]
             scene_pub.put(SceneState(header=scene_pub.header(stamp_ns=now, frame_id="base"),
@@ -408,13 +440,19 @@ class RobotService(Service):
         if not waiting_fresh and (self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now)):
             return
         new_chunk = self.chunks_received != self._last_chunk_seen
+        interval_ns = self.settings.chunk_request_interval_ms * 1_000_000
+        host_now = self._host_clock.monotonic_ns()
+        # Re-ask after the interval of simulated time, or of host time: a twin holding its time for a chunk
+        # must re-ask a request that went unanswered (a refused chunk, a lost request) or it would wait forever.
         if (
             not new_chunk
-            and now - self._last_request_ns < self.settings.chunk_request_interval_ms * 1_000_000
+            and now - self._last_request_ns < interval_ns
+            and host_now - self._last_request_host_ns < interval_ns
         ):
             return
         self._last_chunk_seen = self.chunks_received
         self._last_request_ns = now
+        self._last_request_host_ns = host_now
         self._awaiting_chunk = True
         pub = self._pubs["request"]
         pub.put(ChunkRequest(header=pub.header(stamp_ns=now), remaining_steps=self.executor.remaining_steps(now),

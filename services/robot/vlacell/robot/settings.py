@@ -37,7 +37,8 @@ class RobotSettings(ServiceSettings):
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
     lockstep: bool = Field(
         default=False,
-        description="twin: hold the simulated time while a requested chunk is late (evaluation, data collection)",
+        description="twin: inside episodes run as fast as the cores allow and hold the simulated time while a "
+        "requested chunk is late (evaluation, data collection); paced to wall time between episodes",
     )
     lockstep_budget_ms: float = Field(
         default=0.0,

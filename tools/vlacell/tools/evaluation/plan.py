@@ -90,8 +90,9 @@ class BoxPlacement(BaseModel):
             return f"zone {self.zone}"
         if self.between is not None:
             return f"between zones {self.between[0]}-{self.between[1]}"
-        assert self.at is not None
-        return f"({self.at[0]:.2f}, {self.at[1]:.2f}) m"
+        if self.at is not None:
+            return f"({self.at[0]:.2f}, {self.at[1]:.2f}) m"
+        return "per trial"
 
 
 class TrialSpec(BaseModel):

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from typing import Any, Literal
 
 import numpy as np
@@ -43,6 +42,9 @@ from vlacell.contracts.messages import CameraFrame, PixelFormat
 from vlacell.contracts.topics import CAMERA_DEVICE
 from vlacell.core.bus import Received, Subscription
 
+#: how often (host seconds) a waiting read looks at its clock (which may be the cell's, moved by the bus)
+_POLL_S = 0.05
+
 
 class ZenohSource(FrameSource):
     """One device stream from the bus (see the module docstring).
@@ -59,6 +61,7 @@ class ZenohSource(FrameSource):
         if not context.bus.is_open:
             raise SourceError(f"the zenoh source of device stream {config.camera!r} needs an open bus")
         self.config = config
+        self._clock = context.clock
         self._cond = threading.Condition()
         self._slot: CameraFrame | None = None
         self._armed = False
@@ -103,22 +106,26 @@ class ZenohSource(FrameSource):
     def read(self, timeout_s: float) -> RawFrame:
         """The newest device frame not read yet, waiting up to ``timeout_s`` for one.
 
+        The timeout counts on the context's clock: on the cell's clock (the twin's time) a twin holding its
+        time for the policy delivers no frames, and that is not a failure.
+
         Raises :class:`SourceError` when not open (or closed while waiting), when no frame arrives in time,
         for an undecodable JPEG or a frame that is not (H, W, 3) uint8; ``ValueError`` for a negative or
         non-finite timeout.
         """
         if not math.isfinite(timeout_s) or timeout_s < 0:
             raise ValueError(f"timeout_s is a finite number >= 0, got {timeout_s}")
-        deadline = time.monotonic() + timeout_s
+        clock = self._clock
+        deadline_ns = clock.monotonic_ns() + round(timeout_s * 1e9)
         key = self.subscription.key
         with self._cond:
             while self._slot is None:
                 if not self._armed:
                     raise SourceError(f"zenoh source {key} is not open")
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                remaining_s = (deadline_ns - clock.monotonic_ns()) / 1e9
+                if remaining_s <= 0:
                     raise SourceError(f"no frame on {key} within {timeout_s:g} s")
-                self._cond.wait(remaining)
+                self._cond.wait(min(remaining_s, _POLL_S))
             message, self._slot = self._slot, None
         pixels = self._pixels(message, key)
         self._size = (int(pixels.shape[1]), int(pixels.shape[0]))

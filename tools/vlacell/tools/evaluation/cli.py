@@ -1,0 +1,138 @@
+"""``vlacell eval``: run a suite (``paper``: the reference's T1-T9; ``smoke``: one trial per test; or a file)
+through real cells on the twin and write the report.
+
+    vlacell eval --suite smoke --out eval-smoke
+    vlacell eval --suite paper --policy-path checkpoints/last/pretrained_model --out eval-paper
+    vlacell eval --suite paper --out eval-paper --resume          # after Ctrl-C: the trials left
+
+Exit status: 0 when every trial ran (whatever it scored), 1 when some could not run or a cell did not start,
+2 for bad arguments, 130 when interrupted (the finished trials are kept; ``--resume`` goes on).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import shlex
+import signal
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from vlacell.tools.cli import say
+from vlacell.tools.evaluation.plan import SuiteError, load_suite
+from vlacell.tools.evaluation.report import build, place_rate, write_report
+from vlacell.tools.evaluation.runner import EvalError, EvalOptions, read_done, run_jobs
+
+
+def _size(text: str) -> tuple[int, int]:
+    width, sep, height = text.lower().partition("x")
+    if not sep or not width.isdigit() or not height.isdigit() or not (16 <= int(width) <= 4096):
+        raise argparse.ArgumentTypeError(f"a camera size is WIDTHxHEIGHT, e.g. 256x256, got {text!r}")
+    return int(width), int(height)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM ends the run like Ctrl-C: the current trials stop, the finished ones are kept."""
+    raise KeyboardInterrupt
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vlacell eval", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("--suite", default="smoke", help="paper, smoke, or a suite file (YAML)")
+    policy = parser.add_mutually_exclusive_group()
+    policy.add_argument("--policy", choices=("scripted", "random"), default="scripted",
+                        help="the scripted expert (privileged), or uniform random actions")  # fmt: skip
+    policy.add_argument("--policy-path", type=Path, help="a LeRobot checkpoint directory")
+    parser.add_argument("--trials-per-case", type=int, default=1, help="repeat every trial this often")
+    parser.add_argument("--seed", type=int, default=0, help="the random policy's seed")
+    parser.add_argument("--out", type=Path, default=Path("vlacell-eval"))
+    parser.add_argument("--resume", action="store_true", help="keep the trials in --out and run the rest")
+    parser.add_argument("--parallel", type=int, default=1, help="cells side by side (one per 2 cores or so)")
+    parser.add_argument("--only", default="", help="comma-separated test ids (T1,T3)")
+    parser.add_argument(
+        "--time-limit-s", type=float, help="per trial, in the cell's time (default: the suite's)"
+    )
+    parser.add_argument(
+        "--camera-size", type=_size, help="the twin's cameras, WIDTHxHEIGHT (default 256x256)"
+    )
+    parser.add_argument("--lockstep-budget-ms", type=float, default=0.0,
+                        help="simulated time a chunk request may take before the twin holds its time")  # fmt: skip
+    parser.add_argument("--no-lockstep", action="store_true", help="pace the twin to wall time instead")
+    parser.add_argument("--ready-timeout-s", type=float, default=180.0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """See the module docstring."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.trials_per_case < 1 or args.parallel < 1:
+        say("vlacell eval: --trials-per-case and --parallel must be at least 1", err=True)
+        return 2
+    try:
+        suite = load_suite(args.suite)
+    except SuiteError as exc:
+        say(f"vlacell eval: {exc}", err=True)
+        return 2
+    only = tuple(t for t in args.only.split(",") if t)
+    unknown = [t for t in only if t not in {s.id for s in suite.spec.tests}]
+    if unknown:
+        say(f"vlacell eval: --only names tests the suite does not have: {', '.join(unknown)}", err=True)
+        return 2
+    out: Path = args.out.resolve()
+    results = out / "trials.jsonl"
+    if results.exists() and not args.resume:
+        say(f"vlacell eval: {results} exists: --resume to go on, or another --out", err=True)
+        return 2
+    options = EvalOptions(suite=suite, out=out, policy=args.policy, policy_path=args.policy_path,
+                          trials_per_case=args.trials_per_case, seed=args.seed, parallel=args.parallel,
+                          resume=args.resume, time_limit_s=args.time_limit_s, camera_size=args.camera_size,
+                          lockstep=not args.no_lockstep, lockstep_budget_ms=args.lockstep_budget_ms,
+                          ready_timeout_s=args.ready_timeout_s, only=only)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    done = read_done(results)
+    jobs = [job for job in options.jobs() if job.key not in done]
+    say(f"suite {suite.spec.name}: {len(options.jobs())} trial(s), {len(done)} done before, {len(jobs)} to run; "
+        f"results in {out}")  # fmt: skip
+    started = time.monotonic()
+    status, rtfs = 0, []
+    with results.open("a") as sink:
+
+        def keep(row: dict[str, Any]) -> None:
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+
+        signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            if jobs:
+                rtfs = asyncio.run(run_jobs(options, jobs, keep, lambda line: say(line, err=True)))
+        except KeyboardInterrupt:
+            say("interrupted: the finished trials are kept (--resume goes on)", err=True)
+            status = 130
+        except EvalError as exc:
+            say(f"vlacell eval: {exc}", err=True)
+            status = 1
+    rows = list(read_done(results).values())
+    order = {job.key: i for i, job in enumerate(options.jobs())}
+    rows.sort(key=lambda r: order.get(r["key"], len(order)))
+    # cell seconds per host second of each trial (resets and episode start / stop included)
+    factors = [r["duration_s"] / r["wall_s"] for r in rows if r.get("wall_s") and r.get("duration_s")]
+    meta = {"policy": str(args.policy_path) if args.policy_path else args.policy, "seed": args.seed,
+            "command": "vlacell eval " + shlex.join(list(sys.argv[1:] if argv is None else argv)),
+            "trials_run": len(rows), "wall_s": round(sum(float(r.get("wall_s") or 0) for r in rows), 1),
+            "this_run_wall_s": round(time.monotonic() - started, 1),
+            "rtf_median": round(statistics.median(factors), 2) if factors else None,
+            "rtf_clock_median": round(statistics.median(rtfs), 2) if rtfs else None,
+            "camera_size": args.camera_size, "lockstep": not args.no_lockstep}  # fmt: skip
+    report = build(suite, rows, meta)
+    paths = write_report(out, report)
+    place = place_rate(rows)
+    say(f"place {place.k}/{place.n} ({place.percent or 0:.1f} %); report: {', '.join(str(p) for p in paths)}")
+    if status == 0 and (report["errors"] or len(rows) < len(options.jobs())):
+        status = 1
+    return status

@@ -1,0 +1,327 @@
+"""Running a suite through real cells: every trial an episode over the recorder's HTTP API, scored on the twin.
+
+Each cell is the whole stack as processes (robot on the twin, camera, policy, recorder) launched by
+:mod:`vlacell.tools.launch` on the cell's clock, in lockstep: the twin runs as fast as the cores allow and holds
+its time while a requested chunk is late, so a trial gives the same result on an idle or a loaded machine. Per
+trial: ``POST /episodes`` with the trial's scene and prompt (the twin resets to it, every topic is recorded to
+MCAP), then ``sim.task`` / ``sim.scene`` are watched on the cell's clock until the task is done
+(:meth:`~.scoring.TrialWatch.done`) or the trial's time limit of cell time passed, then the episode is stopped
+(``success`` / ``failure``). ``parallel`` cells run side by side (their own cell names and ports), taking trials
+from one queue.
+
+Results go to ``out/trials.jsonl`` as each trial ends (one JSON object per line, flushed): an interrupted run
+(Ctrl-C, a crash) keeps every finished trial, and ``resume`` skips them. Threading: one asyncio loop; the cells'
+processes are children of this one and are stopped when it ends.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vlacell.contracts.messages import ClockTick, SceneState, TaskStatus
+from vlacell.contracts.topics import CELL_CLOCK, SIM_SCENE, SIM_TASK, Delivery
+from vlacell.core.bus import Bus, Subscription
+from vlacell.core.cellclock import CellClock
+from vlacell.tools.episode import ApiError, call
+from vlacell.tools.evaluation.plan import Suite, Trial
+from vlacell.tools.evaluation.scoring import TrialWatch
+from vlacell.tools.launch import Cell, CellError, CellPlan
+
+log = logging.getLogger(__name__)
+
+#: a trial that takes this many times its cell-time limit in host time is abandoned (the cell is stuck)
+WALL_LIMIT_FACTOR = 20.0
+#: the scene counts as reset to the trial's when every cube lies within this of its place (m)
+RESET_TOLERANCE_M = 0.01
+
+
+class EvalError(RuntimeError):
+    """The evaluation cannot go on (a cell did not start; the output folder is taken)."""
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """What to run and how (see ``vlacell eval --help``)."""
+
+    suite: Suite
+    out: Path
+    policy: str = "scripted"
+    policy_path: Path | None = None
+    trials_per_case: int = 1
+    seed: int = 0
+    parallel: int = 1
+    resume: bool = False
+    time_limit_s: float | None = None
+    camera_size: tuple[int, int] | None = None
+    lockstep: bool = True
+    lockstep_budget_ms: float = 0.0
+    ready_timeout_s: float = 180.0
+    only: tuple[str, ...] = ()
+    extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def jobs(self) -> list[Job]:
+        """Every (trial, repetition) to run, in suite order (``only``: those tests)."""
+        trials = [t for t in self.suite.trials if not self.only or t.test in self.only]
+        return [Job(t, rep) for t in trials for rep in range(1, self.trials_per_case + 1)]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of one trial."""
+
+    trial: Trial
+    rep: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.trial.id}#{self.rep}"
+
+
+def policy_args(options: EvalOptions) -> tuple[str, ...]:
+    """The policy service's arguments for ``options.policy`` (scripted, random) or a checkpoint."""
+    if options.policy_path is not None:
+        return (
+            "--runner",
+            json.dumps({"type": "lerobot", "policy_path": str(options.policy_path.resolve())}),
+        )
+    if options.policy == "random":
+        return ("--runner", json.dumps({"type": "random", "seed": options.seed}))
+    if options.policy == "scripted":
+        return ()
+    raise ValueError(f"unknown policy {options.policy!r}: scripted, random, or a --policy-path")
+
+
+def cell_plan(options: EvalOptions, index: int) -> CellPlan:
+    """The launch plan of evaluation cell ``index``: lockstep on the cell's clock, recordings in ``out``."""
+    robot: list[str] = []
+    if options.camera_size is not None:
+        width, height = options.camera_size
+        sizes = {key: [width, height] for key in ("top", "side", "wrist")}
+        robot += ["--backend", json.dumps({"type": "mujoco", "model": {"camera_sizes": sizes}})]
+    if options.lockstep_budget_ms:
+        robot += ["--lockstep-budget-ms", str(options.lockstep_budget_ms)]
+    extra = {
+        "robot": (*robot, *options.extra_args.get("robot", ())),
+        "policy": (*policy_args(options), *options.extra_args.get("policy", ())),
+        "camera": options.extra_args.get("camera", ()),
+        # the twin's raw device streams are in the frame sets already: not recorded twice
+        "recorder": ("--exclude", "camera.device", *options.extra_args.get("recorder", ())),
+    }
+    return CellPlan(
+        cell=f"eval{os.getpid() % 100000}x{index}",
+        http_ports={},
+        log_dir=options.out / "logs" / f"cell{index}",
+        recordings_dir=options.out / "recordings",
+        extra_args=extra,
+        log_level="WARNING",
+        clock="cell",
+        lockstep=options.lockstep,
+    )
+
+
+def read_done(path: Path) -> dict[str, dict[str, Any]]:
+    """The trials already in ``trials.jsonl`` (by job key). A torn last line (a crash mid-write) is skipped."""
+    done: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            log.warning("skipping an unreadable line of %s", path)
+            continue
+        if isinstance(row, dict) and isinstance(row.get("key"), str):
+            done[row["key"]] = row
+    return done
+
+
+def _scene_matches(scene: SceneState, trial: Trial) -> bool:
+    cubes = {o.color: o for o in scene.objects if o.kind == "cube"}
+    for spec in trial.scenario.cubes:
+        obj = cubes.get(spec.color)
+        if obj is None or math.dist(obj.position_m[:2], spec.position_m) > RESET_TOLERANCE_M:
+            return False
+    return len(cubes) == len(trial.scenario.cubes)
+
+
+class Worker:
+    """One evaluation cell and this process's bus session in it."""
+
+    def __init__(self, options: EvalOptions, index: int) -> None:
+        self.options = options
+        self.index = index
+        self.cell = Cell(cell_plan(options, index))
+        self.clock = CellClock()
+        self.bus: Bus | None = None
+        self.rtf_samples: list[float] = []
+
+    async def start(self) -> None:
+        """Start the cell's processes and wait until every service is ready. Raises :class:`EvalError`."""
+        try:
+            await asyncio.to_thread(self.cell.start)
+            await asyncio.to_thread(self.cell.wait_ready, self.options.ready_timeout_s)
+        except CellError as exc:
+            raise EvalError(f"evaluation cell {self.index} did not start: {exc}") from exc
+        self.bus = Bus(self.cell.bus_settings(), cell=self.cell.plan.cell, service="eval", clock=self.clock)
+        await self.bus.open()
+        self.bus.subscribe(CELL_CLOCK, callback=lambda received: self._tick(received.message))
+
+    def _tick(self, tick: ClockTick) -> None:
+        """Delivery thread: this process follows the cell's time."""
+        self.clock.advance(tick.header.stamp_ns, real_time_factor=tick.real_time_factor, paused=tick.paused)
+
+    async def stop(self) -> dict[str, int]:
+        if self.bus is not None:
+            await self.bus.close()
+        return await asyncio.to_thread(self.cell.stop)
+
+    @property
+    def recorder_url(self) -> str:
+        return self.cell.launched["recorder"].url
+
+    async def run(self, job: Job) -> dict[str, Any]:
+        """Run one trial; the result row (see the module docstring). Never raises for a failed trial: an error
+        is in the row's ``error``."""
+        assert self.bus is not None
+        trial = job.trial
+        limit_s = self.options.time_limit_s or trial.time_limit_s
+        wall0 = time.monotonic()
+        task = self.bus.subscribe(SIM_TASK, delivery=Delivery.LOSSLESS, depth=4096)
+        scene = self.bus.subscribe(SIM_SCENE, delivery=Delivery.LOSSLESS, depth=4096)
+        row: dict[str, Any] = {"key": job.key, "trial": trial.id, "test": trial.test, "variant": trial.variant,
+                               "rep": job.rep, "cell": self.cell.plan.cell, "prompt": trial.prompt,
+                               "time_limit_s": limit_s}  # fmt: skip
+        episode_id: str | None = None
+        try:
+            body = {"task": trial.prompt, "scenario": {"scenario": trial.scenario.model_dump(mode="json")},
+                    "tags": ["eval", self.options.suite.spec.name, trial.id]}  # fmt: skip
+            info = await asyncio.to_thread(call, f"{self.recorder_url}/episodes", "POST", body)
+            episode_id = info["id"]
+            row["episode"], row["mcap"] = episode_id, str(self.cell.plan.recordings_dir / info["file"])
+            watch = await self._follow(trial, task, scene, limit_s, wall0)
+            score = watch.result()
+            row.update(picked=score.picked, placed=score.placed, taken=score.taken, correct=score.correct,
+                       correct_place=score.correct_place, found_box=score.found_box, duration_s=score.duration_s,
+                       ended_early=watch.done(), error=None)  # fmt: skip
+            outcome = "success" if score.placed else "failure"
+        except (ApiError, OSError, TimeoutError, KeyError) as exc:
+            row.update(error=f"{type(exc).__name__}: {exc}")
+            outcome = "aborted"
+        finally:
+            task.close()
+            scene.close()
+            if episode_id is not None:
+                try:
+                    await asyncio.to_thread(call, f"{self.recorder_url}/episodes/{episode_id}/stop", "POST",
+                                            {"outcome": outcome, "notes": f"vlacell eval {trial.id}"})  # fmt: skip
+                except (ApiError, OSError) as exc:
+                    row["error"] = row.get("error") or f"stopping the episode: {exc}"
+        row["wall_s"] = round(time.monotonic() - wall0, 3)
+        row["real_time_factor"] = round(self.clock.real_time_factor, 3)
+        self.rtf_samples.append(self.clock.real_time_factor)
+        return row
+
+    async def _follow(
+        self,
+        trial: Trial,
+        task: Subscription[TaskStatus],
+        scene: Subscription[SceneState],
+        limit_s: float,
+        wall0: float,
+    ) -> TrialWatch:
+        """Wait for the trial's scene, then feed the watch until the task is done or the time is up."""
+        wall_limit = WALL_LIMIT_FACTOR * limit_s + 60.0
+        while True:  # the twin resets to the trial's scene (older scenes are the previous trial's)
+            received = await asyncio.wait_for(scene.get(), max(1.0, wall_limit - (time.monotonic() - wall0)))
+            if _scene_matches(received.message, trial):
+                break
+        start_ns = received.message.header.stamp_ns
+        watch = TrialWatch(trial, start_ns)
+        watch.scene(received.message)
+        deadline_ns = start_ns + round(limit_s * 1e9)
+        while self.clock.now_ns() < deadline_ns and not watch.done():
+            if time.monotonic() - wall0 > wall_limit:
+                raise TimeoutError(f"the cell took over {wall_limit:.0f} s of host time for {limit_s:.0f} s")
+            await _drain(task, scene, watch, timeout_s=0.5)
+        await _drain(task, scene, watch, timeout_s=0.0)
+        return watch
+
+
+async def _drain(
+    task: Subscription[TaskStatus], scene: Subscription[SceneState], watch: TrialWatch, timeout_s: float
+) -> None:
+    """Feed every queued sample to ``watch`` (waiting up to ``timeout_s`` for the first task sample)."""
+    if timeout_s > 0:
+        with contextlib.suppress(TimeoutError):
+            watch.task((await asyncio.wait_for(task.get(), timeout_s)).message)
+    while (s := scene.get_nowait()) is not None:
+        watch.scene(s.message)
+    while (t := task.get_nowait()) is not None:
+        watch.task(t.message)
+
+
+@dataclass
+class Progress:
+    """Counts and the ETA line (host time)."""
+
+    total: int
+    done: int = 0
+    started: float = field(default_factory=time.monotonic)
+    ran: int = 0
+
+    def line(self, row: dict[str, Any]) -> str:
+        self.done += 1
+        self.ran += 1
+        elapsed = time.monotonic() - self.started
+        eta = elapsed / self.ran * (self.total - self.done)
+        verdict = row["error"] if row.get("error") else " ".join(
+            w for w, ok in (("pick", row.get("picked")), ("place", row.get("placed"))) if ok
+        ) or "no pick"  # fmt: skip
+        return (f"[{self.done}/{self.total}] {row['key']}: {verdict} ({row.get('duration_s', 0):.1f} s cell, "
+                f"{row['wall_s']:.1f} s host) ETA {eta / 60:.1f} min")  # fmt: skip
+
+
+async def run_jobs(
+    options: EvalOptions,
+    jobs: list[Job],
+    on_row: Callable[[dict[str, Any]], None],
+    say: Callable[[str], None],
+) -> list[float]:
+    """Run ``jobs`` on ``options.parallel`` cells; ``on_row`` gets each result as it ends. Returns the
+    real-time factors seen. Raises :class:`EvalError` if a cell does not start."""
+    queue: asyncio.Queue[Job] = asyncio.Queue()
+    for job in jobs:
+        queue.put_nowait(job)
+    workers = [Worker(options, i) for i in range(max(1, min(options.parallel, len(jobs))))]
+    progress = Progress(total=len(jobs))
+
+    async def drive(worker: Worker) -> None:
+        while True:
+            try:
+                job = queue.get_nowait()
+            except asyncio.QueueEmpty:
+                return
+            row = await worker.run(job)
+            on_row(row)
+            say(progress.line(row))
+
+    try:
+        await asyncio.gather(*(w.start() for w in workers))
+        say(f"{len(workers)} cell(s) up; {len(jobs)} trial(s) to run")
+        await asyncio.gather(*(drive(w) for w in workers))
+    finally:
+        for worker in workers:
+            codes = await worker.stop()
+            if any(code not in (0, -2) for code in codes.values()):
+                log.warning("a service of an evaluation cell exited with an error", extra={"codes": codes})
+    return [rtf for w in workers for rtf in w.rtf_samples]
