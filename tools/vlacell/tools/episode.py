@@ -50,6 +50,14 @@ def call(url: str, method: str = "GET", body: dict[str, Any] | None = None, time
         raise ApiError(exc.code, detail if isinstance(detail, dict) else {"detail": detail}) from exc
 
 
+def http_text(url: str, timeout_s: float = 10.0) -> str:
+    """GET ``url`` as text (``/metrics``). Raises ``OSError`` if unreachable or for an error status,
+    ``ValueError`` for a URL that is not ``http://`` or ``https://``."""
+    check_http_url(url)
+    with urllib.request.urlopen(url, timeout=timeout_s) as response:  # noqa: S310 - the scheme is checked
+        return str(response.read().decode("utf-8", errors="replace"))
+
+
 def _row(e: dict[str, Any]) -> str:
     duration = f"{e['duration_s']:.1f}" if e.get("duration_s") is not None else "-"
     count = sum(e.get("messages", {}).values())

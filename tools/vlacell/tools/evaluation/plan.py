@@ -242,7 +242,10 @@ def expand(spec: SuiteSpec, source: str = "") -> Suite:
                 trial_id = f"{test.id}/{variant.name}/{i:02d}"
                 try:
                     scenario = _scene(test, variant, trial_spec, dict(spec.starts))
-                except ValueError as exc:  # pydantic's ValidationError included
+                except ValidationError as exc:
+                    reason = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())
+                    raise SuiteError(f"{source or spec.name}: trial {trial_id}: {reason}") from exc
+                except ValueError as exc:
                     raise SuiteError(f"{source or spec.name}: trial {trial_id}: {exc}") from exc
                 box = variant.box.merged(trial_spec.box)
                 trials.append(

@@ -32,7 +32,7 @@ from vlacell.contracts.messages import ClockTick, SceneState, TaskStatus
 from vlacell.contracts.topics import CELL_CLOCK, SIM_SCENE, SIM_TASK, Delivery
 from vlacell.core.bus import Bus, Subscription
 from vlacell.core.cellclock import CellClock
-from vlacell.tools.episode import ApiError, call
+from vlacell.tools.episode import ApiError, call, http_text
 from vlacell.tools.evaluation.plan import Suite, Trial
 from vlacell.tools.evaluation.scoring import TrialWatch
 from vlacell.tools.launch import Cell, CellError, CellPlan
@@ -202,6 +202,8 @@ class Worker:
                                "rep": job.rep, "cell": self.cell.plan.cell, "prompt": trial.prompt,
                                "time_limit_s": limit_s}  # fmt: skip
         episode_id: str | None = None
+        outcome = "aborted"  # until the trial ends on its own (an interrupt stops the episode as aborted)
+        held_before = await asyncio.to_thread(self._robot_counters)
         try:
             body = {"task": trial.prompt, "scenario": {"scenario": trial.scenario.model_dump(mode="json")},
                     "tags": ["eval", self.options.suite.spec.name, trial.id]}  # fmt: skip
@@ -216,7 +218,6 @@ class Worker:
             outcome = "success" if score.placed else "failure"
         except (ApiError, OSError, TimeoutError, KeyError) as exc:
             row.update(error=f"{type(exc).__name__}: {exc}")
-            outcome = "aborted"
         finally:
             task.close()
             scene.close()
@@ -226,10 +227,30 @@ class Worker:
                                             {"outcome": outcome, "notes": f"vlacell eval {trial.id}"})  # fmt: skip
                 except (ApiError, OSError) as exc:
                     row["error"] = row.get("error") or f"stopping the episode: {exc}"
+        held_after = await asyncio.to_thread(self._robot_counters)
+        row.update(
+            {name: round(held_after.get(name, 0.0) - held_before.get(name, 0.0), 3) for name in held_after}
+        )
         row["wall_s"] = round(time.monotonic() - wall0, 3)
         row["real_time_factor"] = round(self.clock.real_time_factor, 3)
         self.rtf_samples.append(self.clock.real_time_factor)
         return row
+
+    def _robot_counters(self) -> dict[str, float]:
+        """The robot's lockstep counters now (host seconds held for the policy, holds ended by the timeout);
+        empty when its metrics cannot be read (they only annotate a trial)."""
+        try:
+            text = http_text(f"{self.cell.launched['robot'].url}/metrics", timeout_s=5.0)
+        except OSError:
+            return {}
+        wanted = {"vlacell_robot_lockstep_held_seconds_total": "held_s",
+                  "vlacell_robot_lockstep_timeouts_total": "hold_timeouts"}  # fmt: skip
+        out: dict[str, float] = {}
+        for line in text.splitlines():
+            name = line.split("{", 1)[0].split(" ", 1)[0]
+            if name in wanted:
+                out[wanted[name]] = float(line.rsplit(" ", 1)[1])
+        return out
 
     async def _follow(
         self,

@@ -1,0 +1,132 @@
+"""``vlacell eval`` end to end: real cells (every service a process) on the twin, in lockstep on the cell's clock.
+
+The scripted expert passes the smoke suite, random actions fail it (so the scoring can fail), an interrupted run
+resumes, the score does not depend on the machine's load, and the twin at the reference's camera sizes (well
+below real time) still gets the cube into the box.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.harness.paths import REPO
+from vlacell.mcap.reader import open_episode
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def run_eval(out: Path, *args: str, timeout_s: float = 900) -> subprocess.CompletedProcess[str]:
+    argv = [sys.executable, "-m", "vlacell.tools.cli", "eval", "--out", str(out), *args]
+    return subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout_s, check=False)
+
+
+def rows(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+
+
+def no_cell_processes_of(out: Path) -> bool:
+    """No process of this run's cells is alive (their command lines name the cell, which names the run's pid)."""
+    cells = {r["cell"] for r in rows(out)} if (out / "trials.jsonl").exists() else set()
+    found = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
+    return not any(f"--cell {cell} " in found for cell in cells)
+
+
+@pytest.mark.timeout(900)
+def test_the_scripted_expert_passes_the_smoke_suite(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    done = run_eval(out, "--suite", "smoke")
+    assert done.returncode == 0, done.stdout + done.stderr[-4000:]
+    result = rows(out)
+    assert len(result) == 9 and all(r["error"] is None for r in result), result
+    placed = sum(r["placed"] for r in result)
+    assert placed / len(result) >= 0.9, [(r["key"], r["picked"], r["placed"]) for r in result]
+    report = json.loads((out / "report.json").read_text())
+    assert report["aggregates"]["all"]["n"] == 7 and {t["id"] for t in report["tests"]} == {
+        f"T{i}" for i in range(1, 10)
+    }
+    assert (out / "chart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "## T6" in (
+        out / "report.md"
+    ).read_text()
+    taken = next(r for r in result if r["test"] == "T6")["taken"]
+    assert taken in ("green", "gray"), "T6 records which cube was taken"
+    for r in result:  # every trial recorded, every recording readable, with the trial's scene in it
+        episode = open_episode(Path(r["mcap"]))
+        assert episode.metadata["vlacell.episode"]["task"] == r["prompt"]
+        assert any(key.endswith("/sim/task") for key in episode.topics())
+    assert no_cell_processes_of(out)
+
+
+@pytest.mark.timeout(900)
+def test_random_actions_fail_and_an_interrupted_run_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    argv = [sys.executable, "-m", "vlacell.tools.cli", "eval", "--out", str(out), "--suite", "smoke",
+            "--policy", "random", "--time-limit-s", "8"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "trials.jsonl"
+    deadline = time.monotonic() + 300
+    while not (results.exists() and len(results.read_text().splitlines()) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-3000:]
+    kept = rows(out)
+    assert 2 <= len(kept) < 9 and no_cell_processes_of(out)
+    refused = run_eval(out, "--suite", "smoke", "--policy", "random")
+    assert refused.returncode == 2 and "--resume" in refused.stderr, "an existing result is never overwritten"
+    resumed = run_eval(out, "--suite", "smoke", "--policy", "random", "--time-limit-s", "8", "--resume")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    final = rows(out)
+    assert len(final) == 9 and {r["key"] for r in kept} <= {r["key"] for r in final}
+    assert len({r["key"] for r in final}) == 9, "no trial ran twice"
+    assert sum(r["placed"] for r in final) / 9 <= 0.10, [(r["key"], r["placed"]) for r in final]
+    assert "place 0/9" in resumed.stdout or sum(r["placed"] for r in final) == 0
+
+
+def burn() -> list[subprocess.Popen[bytes]]:
+    """Keep both cores busy (two spinning processes at normal priority)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+
+
+@pytest.mark.timeout(1200)
+def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path) -> None:
+    subset = ("--suite", "smoke", "--only", "T1,T6,T9")
+    idle = run_eval(tmp_path / "idle", *subset)
+    assert idle.returncode == 0, idle.stderr[-3000:]
+    burners = burn()
+    try:
+        loaded = run_eval(tmp_path / "loaded", *subset)
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert loaded.returncode == 0, loaded.stderr[-3000:]
+
+    def outcome(out: Path) -> list[tuple[str, bool, bool, str | None]]:
+        return [(r["key"], r["picked"], r["placed"], r["taken"]) for r in rows(out)]
+
+    assert outcome(tmp_path / "idle") == outcome(tmp_path / "loaded")
+    assert all(placed for _, _, placed, _ in outcome(tmp_path / "idle")), "a positive control: they succeed"
+    idle_wall = sum(r["wall_s"] for r in rows(tmp_path / "idle"))
+    loaded_wall = sum(r["wall_s"] for r in rows(tmp_path / "loaded"))
+    assert loaded_wall > idle_wall, "the load was real: the same trials took longer"
+
+
+@pytest.mark.timeout(900)
+def test_an_episode_at_the_reference_camera_size_still_succeeds(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    done = run_eval(out, "--suite", "smoke", "--only", "T1", "--camera-size", "720x720", timeout_s=800)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (row,) = rows(out)
+    assert row["picked"] and row["placed"], row
+    factor = row["duration_s"] / row["wall_s"]
+    sys.stderr.write(f"720x720: {factor:.2f} cell seconds per host second\n")

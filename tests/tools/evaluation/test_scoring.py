@@ -1,0 +1,194 @@
+"""Scoring from the twin's task signals, the rates, the Wilson intervals, and the report files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from vlacell.contracts.messages import Header, ObjectPose, SceneState, TaskStatus
+from vlacell.tools.evaluation.plan import Score, Trial, load_suite
+from vlacell.tools.evaluation.report import build, markdown, write_report
+from vlacell.tools.evaluation.scoring import MIN_HOLD_S, Rate, TrialScore, TrialWatch, rates, wilson
+
+T0 = 1_700_000_000_000_000_000
+S = 1_000_000_000
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "low", "high"),
+    [(0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634), (9, 10, 0.5958, 0.9821), (10, 10, 0.7225, 1.0),
+     (78, 100, 0.6893, 0.8500), (1, 1, 0.2065, 1.0)],
+)  # fmt: skip
+def test_wilson_intervals_match_known_values(k: int, n: int, low: float, high: float) -> None:
+    interval = wilson(k, n)
+    assert interval is not None
+    assert interval[0] == pytest.approx(low, abs=5e-5) and interval[1] == pytest.approx(high, abs=5e-5)
+
+
+def test_wilson_edge_cases() -> None:
+    assert wilson(0, 0) is None and Rate(0, 0).percent is None and Rate(0, 0).interval is None
+    with pytest.raises(ValueError, match="0 <= k <= n"):
+        wilson(3, 2)
+    assert Rate(3, 4).as_dict() == {"k": 3, "n": 4, "percent": 75.0, "ci95": [30.06, 95.44]}
+
+
+def trial(test: str) -> Trial:
+    return next(t for t in load_suite("smoke").trials if t.test == test)
+
+
+def task(at_s: float, grasped: dict[str, bool], in_box: dict[str, bool] | None = None) -> TaskStatus:
+    header = Header(stamp_ns=T0 + round(at_s * S), seq=0, source="robot")
+    return TaskStatus(header=header, grasped=grasped, in_box=in_box or dict.fromkeys(grasped, False))
+
+
+def feed(watch: TrialWatch, samples: list[TaskStatus]) -> TrialScore:
+    for sample in samples:
+        watch.task(sample)
+    return watch.result()
+
+
+def held(color: str, start_s: float, end_s: float, step_s: float = 0.1) -> list[TaskStatus]:
+    n = round((end_s - start_s) / step_s)
+    return [task(start_s + i * step_s, {color: True}) for i in range(n + 1)]
+
+
+def test_a_pick_needs_a_hold_of_a_second_and_a_place_the_cube_in_the_box_at_the_end() -> None:
+    t1 = trial("T1")
+    brief = feed(
+        TrialWatch(t1, T0), [*held("green", 1.0, 1.0 + MIN_HOLD_S - 0.2), task(2.0, {"green": False})]
+    )
+    assert not brief.picked and not brief.placed and brief.taken is None
+    good = feed(TrialWatch(t1, T0), [*held("green", 1.0, 4.0), task(4.1, {"green": False}, {"green": True})])
+    assert good.picked and good.placed and good.taken == "green"
+    # dropped once, picked again (a recovery counts), but it ends outside the box
+    drop = feed(TrialWatch(t1, T0), [*held("green", 1.0, 2.5), task(2.6, {"green": False}),
+                                     *held("green", 3.0, 5.0), task(5.1, {"green": False})])  # fmt: skip
+    assert drop.picked and not drop.placed
+    rolled_in = feed(TrialWatch(t1, T0), [task(1.0, {"green": False}, {"green": True})])
+    assert rolled_in.placed and not rolled_in.picked, "a place without a pick is a place; PASP excludes it"
+
+
+def test_samples_before_the_trial_start_are_ignored() -> None:
+    watch = TrialWatch(trial("T1"), T0 + 10 * S)
+    score = feed(watch, [*held("green", 1.0, 4.0), task(4.1, {"green": False}, {"green": True})])
+    assert not score.picked and not score.placed
+
+
+def test_the_trial_ends_early_once_the_cube_rests_in_the_box_and_nothing_is_held() -> None:
+    t1 = trial("T1")
+    watch = TrialWatch(t1, T0)
+    feed(watch, held("green", 1.0, 3.0))
+    assert not watch.done()
+    watch.task(task(3.1, {"green": True}, {"green": True}))  # still held: not done
+    assert not watch.done()
+    watch.task(task(3.2, {"green": False}, {"green": True}))
+    assert not watch.done(), "resting for success_hold_s first"
+    watch.task(task(3.2 + t1.success_hold_s, {"green": False}, {"green": True}))
+    assert watch.done()
+
+
+def test_choice_records_the_cube_taken_and_compliance_whether_it_was_the_named_one() -> None:
+    t6, t7 = trial("T6"), trial("T7")
+    assert t6.score is Score.CHOICE and t6.target is None and t7.score is Score.COMPLIANCE
+    both = {"green": False, "gray": False}
+    gray_first = [task(0.5, both), *[task(1 + i * 0.1, {"green": False, "gray": True}) for i in range(20)],
+                  task(3.2, both, {"green": False, "gray": True})]  # fmt: skip
+    chose = feed(TrialWatch(t6, T0), gray_first)
+    assert chose.taken == "gray" and chose.picked and chose.placed and chose.correct is None
+    complied = feed(TrialWatch(t7, T0), gray_first)  # T7 of the smoke suite names gray
+    assert t7.target == "gray" and complied.correct is True and complied.correct_place is True
+    green_first = [task(0.5, both), *[task(1 + i * 0.1, {"green": True, "gray": False}) for i in range(20)],
+                   task(3.2, both, {"green": True, "gray": False})]  # fmt: skip
+    wrong = feed(TrialWatch(t7, T0), green_first)
+    assert wrong.taken == "green" and wrong.correct is False and wrong.placed and wrong.correct_place is False
+
+
+def test_found_box_means_the_held_cube_came_over_the_box() -> None:
+    t8 = trial("T8")
+    bx, by = t8.scenario.box.position_m
+
+    def scene(at_s: float, xy: tuple[float, float]) -> SceneState:
+        objects = (
+            ObjectPose(name="cube_green", kind="cube", color="green", position_m=(xy[0], xy[1], 0.1),
+                       orientation_xyzw=(0.0, 0.0, 0.0, 1.0)),
+            ObjectPose(name="box", kind="box", color="black", shape="square", position_m=(bx, by, 0.0),
+                       orientation_xyzw=(0.0, 0.0, 0.0, 1.0)),
+        )  # fmt: skip
+        return SceneState(
+            header=Header(stamp_ns=T0 + round(at_s * S), seq=0, source="robot"), objects=objects
+        )
+
+    far = TrialWatch(t8, T0)
+    feed(far, held("green", 1.0, 3.0))
+    far.scene(scene(2.0, (bx + 0.4, by)))
+    assert far.result().found_box is False
+    near = TrialWatch(t8, T0)
+    feed(near, held("green", 1.0, 3.0))
+    near.scene(scene(2.0, (bx + 0.05, by)))
+    assert near.result().found_box is True and near.result().picked
+
+
+def test_rates_count_places_over_all_trials_and_pasp_over_the_picked() -> None:
+    def score(picked: bool, placed: bool, taken: str | None = None) -> TrialScore:
+        return TrialScore(picked, placed, taken, None, None, None, 10.0)
+
+    scores = [
+        score(True, True, "green"),
+        score(True, False, "green"),
+        score(False, False),
+        score(True, True, "gray"),
+    ]
+    r = rates(scores, cube_colors=("green", "gray"))
+    assert (r.pick.k, r.pick.n, r.place.k, r.place.n, r.pasp.k, r.pasp.n) == (3, 4, 2, 4, 2, 3)
+    assert r.extra["taken_green"].k == 2 and r.extra["taken_gray"].k == 1
+
+
+def rows_for(suite_name: str, placed_every: int) -> list[dict[str, Any]]:
+    rows = []
+    for i, t in enumerate(load_suite(suite_name).trials):
+        ok = i % placed_every == 0
+        rows.append({"key": f"{t.id}#1", "trial": t.id, "test": t.test, "variant": t.variant, "rep": 1,
+                     "picked": ok, "placed": ok, "taken": t.target or "green", "correct": None, "correct_place": None,
+                     "found_box": ok if t.score is Score.FOUND_BOX else None, "duration_s": 12.0, "wall_s": 10.0,
+                     "mcap": f"/r/{i}.mcap", "error": None})  # fmt: skip
+    rows[-1] = {**rows[-1], "error": "OSError: the recorder is unreachable"}
+    return rows
+
+
+def test_the_report_holds_the_papers_layout_and_the_reference_figures(tmp_path: Path) -> None:
+    suite = load_suite("paper")
+    rows = rows_for("paper", placed_every=2)
+    report = build(suite, rows, {"policy": "scripted", "command": "vlacell eval --suite paper"})
+    assert [t["id"] for t in report["tests"]] == [f"T{i}" for i in range(1, 10)]
+    t1 = report["tests"][0]
+    assert [v["name"] for v in t1["variants"]] == ["box zone 1", "box zone 7", "box zone 6"]
+    assert t1["variants"][0]["reference"] == {"pick": 90, "place": 90} and t1["variants"][0]["n"] == 10
+    aggregates = report["aggregates"]
+    assert aggregates["ID"]["tests"] == ["T1", "T3", "T4"] and aggregates["OOD"]["tests"] == [
+        "T2",
+        "T5",
+        "T8",
+        "T9",
+    ]
+    assert aggregates["all"]["n"] == 120 + 64 - 1, "the trial that did not run is left out"
+    assert aggregates["ID"]["reference"]["place"] == 72.5
+    assert report["errors"] == [{"key": rows[-1]["key"], "error": "OSError: the recorder is unreachable"}]
+    md = markdown(report)
+    assert (
+        "| ID | 120 |" in md
+        and "78.33 / 72.5 / 92.47" in md
+        and "## T9:" in md
+        and "Trials that did not run" in md
+    )
+    paths = write_report(tmp_path, report)
+    assert [p.name for p in paths] == ["report.json", "report.md", "chart.png"]
+    assert json.loads(paths[0].read_text())["suite"] == "paper"
+    png = paths[2].read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    import matplotlib.image
+
+    image = matplotlib.image.imread(paths[2])
+    assert image.shape[0] > 300 and image.shape[1] > 600
