@@ -92,9 +92,17 @@ def test_random_actions_fail_and_an_interrupted_run_resumes(tmp_path: Path) -> N
     assert "place 0/9" in resumed.stdout or sum(r["placed"] for r in final) == 0
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a live process (``/proc/<pid>/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def burn() -> list[subprocess.Popen[bytes]]:
-    """Keep both cores busy (two spinning processes at normal priority)."""
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    """Keep every core busy: four spinning processes per core at normal priority (the cell runs dozens of
+    threads: with fewer, the scheduler still gives it most of the machine)."""
+    count = 4 * (os.cpu_count() or 2)
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
 @pytest.mark.timeout(1200)
@@ -103,22 +111,25 @@ def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path) -> None:
     idle = run_eval(tmp_path / "idle", *subset)
     assert idle.returncode == 0, idle.stderr[-3000:]
     burners = burn()
+    started = time.monotonic()
     try:
         loaded = run_eval(tmp_path / "loaded", *subset)
+        busy_s = [cpu_seconds(b.pid) for b in burners]
     finally:
         for b in burners:
             b.kill()
             b.wait()
     assert loaded.returncode == 0, loaded.stderr[-3000:]
+    elapsed = time.monotonic() - started
+    # the load was real: runnable on every core the whole time, the burners took well over half a core's worth
+    # of the machine from the cell (0.75 cores of 2 here; the cell's threads won the rest)
+    assert sum(busy_s) > 0.6 * elapsed, f"the burners ran {busy_s} CPU s in {elapsed:.0f} s"
 
     def outcome(out: Path) -> list[tuple[str, bool, bool, str | None]]:
         return [(r["key"], r["picked"], r["placed"], r["taken"]) for r in rows(out)]
 
     assert outcome(tmp_path / "idle") == outcome(tmp_path / "loaded")
     assert all(placed for _, _, placed, _ in outcome(tmp_path / "idle")), "a positive control: they succeed"
-    idle_wall = sum(r["wall_s"] for r in rows(tmp_path / "idle"))
-    loaded_wall = sum(r["wall_s"] for r in rows(tmp_path / "loaded"))
-    assert loaded_wall > idle_wall, "the load was real: the same trials took longer"
 
 
 @pytest.mark.timeout(900)
