@@ -30,6 +30,7 @@ from vlacell.contracts.messages import (
     ChunkRequest,
     ClockTick,
     EpisodeEvent,
+    EstopCommand,
     FrameSet,
     GripperCommand,
     JointCommand,
@@ -256,6 +257,13 @@ ROBOT_JOINT: Topic[JointCommand] = Topic(
 ROBOT_GRIPPER: Topic[GripperCommand] = Topic(
     "robot.gripper", "robot/command/gripper", GripperCommand, COMMAND, "gripper opening targets"
 )
+ROBOT_ESTOP: Topic[EstopCommand] = Topic(
+    "robot.estop",
+    "robot/command/estop",
+    EstopCommand,
+    COMMAND,
+    "latch the e-stop: anyone may send it; the robot acts on it ahead of everything queued",
+)
 ROBOT_CHUNK_REQUEST: Topic[ChunkRequest] = Topic(
     "robot.chunk_request",
     "robot/chunk_request",
@@ -315,6 +323,7 @@ TOPICS: dict[str, Topic[Any]] = _table(
     ROBOT_POSE,
     ROBOT_JOINT,
     ROBOT_GRIPPER,
+    ROBOT_ESTOP,
     ROBOT_CHUNK_REQUEST,
     SIM_SCENE,
     SIM_TASK,

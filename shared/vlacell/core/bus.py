@@ -29,6 +29,7 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from vlacell.contracts.limits import MAX_ENCODING_CHARS
 from vlacell.contracts.messages import (
     DecodeError,
     Header,
@@ -207,9 +208,14 @@ class RawPublisher:
         self._counters = counters
 
     def put(self, payload: bytes, encoding: str) -> None:
-        """Publish ``payload`` as is with ``encoding``. Raises :class:`BusError` if closed or the network fails."""
+        """Publish ``payload`` as is with ``encoding``. Raises :class:`BusError` if closed, for an encoding longer
+        than ``MAX_ENCODING_CHARS`` (a foreign recording's; Zenoh cannot carry it), or if the network fails."""
         if self._tpub is None:
             raise BusError(f"publisher on {self.key} is closed")
+        if len(encoding) > MAX_ENCODING_CHARS:
+            raise BusError(
+                f"an encoding of {len(encoding)} characters cannot be published (at most {MAX_ENCODING_CHARS})"
+            )
         try:
             self._tpub.put(payload, encoding)
         except TransportError as exc:

@@ -9,7 +9,9 @@ still while the twin waits for the policy (lockstep), and the cell behaves the s
 
 Readings: ``now_ns()`` and ``monotonic_ns()`` are both the newest cell time received (ns since the Unix epoch;
 the twin starts at the host's time and never goes backwards). Before the first tick they read the host's wall
-clock, so a service can start before the twin. ``sleep(s)`` waits until the cell's time has advanced by ``s``.
+clock, so a service can start before the twin, and a cell without a twin (a real robot publishes no
+``cell.clock``) runs on the host's time throughout (``clock=auto``, the default). ``sleep(s)`` waits until the
+cell's time has advanced by ``s``.
 
 Threading: :meth:`advance` may be called from any thread (the bus delivers on Zenoh's threads); sleepers live
 on one asyncio loop and are woken through ``call_soon_threadsafe``, at most one wake-up pending at a time.
@@ -29,8 +31,11 @@ from vlacell.core.clock import Clock, SystemClock
 class CellClock:
     """See the module docstring. ``fallback`` is read until the first tick (the host's clock by default)."""
 
-    def __init__(self, fallback: Clock | None = None) -> None:
+    def __init__(self, fallback: Clock | None = None, *, required: bool = True) -> None:
+        """``required``: readiness needs ticks (``clock=cell``); otherwise (``clock=auto``) a cell without a twin
+        simply runs on ``fallback``."""
         self._fallback: Clock = fallback if fallback is not None else SystemClock()
+        self.required = required
         self._lock = threading.Lock()
         self._now_ns: int | None = None
         self._last_tick_wall_ns: int | None = None
@@ -114,13 +119,16 @@ class CellClock:
     async def sleep(self, seconds: float) -> None:
         """Wait until the cell's time has advanced by ``seconds``. Before the first tick, the fallback clock's
         time counts (so a service waits in wall time for a twin that is not there yet)."""
-        if not self.started:
-            await self._fallback.sleep(seconds)
-            return
         await self.sleep_until(self.now_ns() + round(max(0.0, seconds) * 1e9))
 
     async def sleep_until(self, stamp_ns: int) -> None:
-        """Wait until the cell's time reaches ``stamp_ns`` (returns at once if it has)."""
+        """Wait until the cell's time reaches ``stamp_ns`` (returns at once if it has). Before the first tick,
+        the fallback clock's time counts (checked every 20 ms of it, so a first tick takes over)."""
+        while not self.started:
+            remaining_s = (stamp_ns - self._fallback.now_ns()) / 1e9
+            if remaining_s <= 0:
+                return
+            await self._fallback.sleep(min(remaining_s, 0.02))
         loop = asyncio.get_running_loop()
         with self._lock:
             self._loop = loop

@@ -67,10 +67,17 @@ def _bus_metrics(runtime: ServiceRuntime) -> list[Metric]:
     up.add(1 if ready else 0)
     uptime = Metric("vlacell_service_uptime_seconds", "gauge", "seconds since the runtime was created")
     uptime.add(runtime.uptime_s())
+    handler_errors = Metric(
+        "vlacell_service_handler_errors_total",
+        "counter",
+        "messages a consume task's handler failed on (skipped)",
+    )
+    for task, count in sorted(runtime.handler_errors.items()):
+        handler_errors.add(count, task=task)
     peers = Metric("vlacell_bus_services_alive", "gauge", "instances alive per service in this cell")
     for service, instances in sorted(runtime.bus.alive().items()):
         peers.add(len(instances), peer=service)
-    return [messages, octets, dropped, superseded, rejected, age, up, uptime, peers]
+    return [messages, octets, dropped, superseded, rejected, age, up, uptime, peers, handler_errors]
 
 
 def create_app(runtime: ServiceRuntime, *routers: APIRouter) -> FastAPI:
@@ -184,8 +191,11 @@ async def serve(runtime: ServiceRuntime, app: FastAPI) -> int:
 
 
 def clock_for(settings: ServiceSettings) -> Clock:
-    """The clock ``settings.clock`` names: the host's, or a :class:`CellClock` that follows the bus."""
-    return CellClock() if settings.clock is ClockSource.CELL else SYSTEM_CLOCK
+    """The clock ``settings.clock`` names: the host's, or a :class:`CellClock` that follows the bus (required:
+    not ready without ticks; or auto: the host's time until the first tick, and on a cell without a twin)."""
+    if settings.clock is ClockSource.SYSTEM:
+        return SYSTEM_CLOCK
+    return CellClock(required=settings.clock is ClockSource.CELL)
 
 
 def run_service(

@@ -12,6 +12,8 @@ import asyncio
 import contextlib
 import inspect
 import logging
+import time
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from dataclasses import dataclass
 from enum import StrEnum
@@ -22,11 +24,17 @@ from vlacell.contracts.topics import CELL_CLOCK
 from vlacell.core.bus import Bus, Subscription
 from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
+from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
 from vlacell.core.settings import ServiceSettings
 from vlacell.core.transport import Transport
 
 log = logging.getLogger(__name__)
+
+#: a consume task whose handler fails this often ...
+HANDLER_FAILURES = 5
+#: ... within this many host seconds makes the service unready
+HANDLER_WINDOW_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -116,6 +124,11 @@ class ServiceRuntime:
         self.http_address: tuple[str, int] | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
         self._failures: list[str] = []
+        #: per consume task: messages its handler failed on (each logged and skipped)
+        self.handler_errors: dict[str, int] = {}
+        self._handler_failures: dict[str, deque[float]] = {}
+        self._last_handler_error: dict[str, str] = {}
+        self._handler_log = RateLimitedLog(log)
 
     async def start(self) -> None:
         """Open the bus and start the service. On failure the bus is closed again and the error re-raised.
@@ -168,15 +181,40 @@ class ServiceRuntime:
         self, sub: Subscription[M], handler: Callable[[M], Awaitable[None] | None], name: str
     ) -> asyncio.Task[Any]:
         """Spawn a task that hands every message of ``sub`` to ``handler`` (plain or async) until the
-        subscription closes. A handler that raises crashes the task (logged, service unready)."""
+        subscription closes.
+
+        Supervised: a handler that raises on one message has that message counted and logged (with the reason,
+        rate-limited) and skipped; the task goes on with the next. A handler failing ``HANDLER_FAILURES``
+        times within ``HANDLER_WINDOW_S`` makes the service unready with the last reason until it stops
+        failing (:meth:`readiness`)."""
 
         async def run() -> None:
             async for received in sub:
-                result = handler(received.message)
-                if inspect.isawaitable(result):
-                    await result
+                try:
+                    result = handler(received.message)
+                    if inspect.isawaitable(result):
+                        await result
+                except Exception as exc:  # noqa: BLE001 - supervision: counted, logged, skipped
+                    self._handler_failed(name, received.key, exc)
+                await asyncio.sleep(0)  # a backlog never starves the loop's other work (HTTP, e-stop)
 
         return self.spawn(run(), name)
+
+    def _handler_failed(self, name: str, key: str, exc: Exception) -> None:
+        now = time.monotonic()
+        failures = self._handler_failures.setdefault(name, deque(maxlen=HANDLER_FAILURES))
+        failures.append(now)
+        self.handler_errors[name] = self.handler_errors.get(name, 0) + 1
+        reason = f"{type(exc).__name__}: {str(exc)[:300]}"
+        self._last_handler_error[name] = reason
+        self._handler_log.error(
+            f"handler:{name}",
+            "message handler failed; the message is skipped",
+            task=name,
+            key=key,
+            reason=reason,
+        )
+        log.debug("handler failure", exc_info=exc)
 
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         self._tasks.discard(task)
@@ -196,6 +234,12 @@ class ServiceRuntime:
             Check("bus", self.bus.connected, "connected" if self.bus.connected else "not connected"),
         ]
         checks += [Check("tasks", False, failure) for failure in self._failures]
+        wall = time.monotonic()
+        for name, stamps in self._handler_failures.items():
+            recent = [s for s in stamps if wall - s <= HANDLER_WINDOW_S]
+            if len(recent) >= HANDLER_FAILURES:
+                detail = f"{len(recent)} messages failed within {HANDLER_WINDOW_S:.0f} s; last: "
+                checks.append(Check(f"task {name}", False, detail + self._last_handler_error[name]))
         if isinstance(self.clock, CellClock):
             checks.append(cell_clock_check(self.clock))
         if self.state is State.RUNNING:
@@ -222,6 +266,8 @@ CELL_CLOCK_SILENCE_S = 5.0
 def cell_clock_check(clock: CellClock) -> Check:
     """Readiness: the cell's clock ticks (a twin holding time still for the policy still ticks, paused)."""
     silence = clock.wall_ns_since_tick()
+    if silence is None and not clock.required:
+        return Check("cell clock", True, "the host's (no cell.clock on the bus)")
     if silence is None:
         return Check("cell clock", False, "no tick on cell.clock yet (is the twin's robot service running?)")
     if silence > CELL_CLOCK_SILENCE_S * 1e9:

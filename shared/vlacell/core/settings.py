@@ -96,9 +96,11 @@ class BusSettings(BaseModel):
 
 
 class ClockSource(StrEnum):
-    """Whose time the service runs on: the host's (``system``, a real cell) or the cell's clock on the bus
-    (``cell``: the twin's simulated time, published on ``cell.clock``; see :mod:`vlacell.core.cellclock`)."""
+    """Whose time the service runs on: the cell's clock on the bus when there is one (``auto``: the twin's
+    simulated time once ``cell.clock`` ticks, the host's until then and on a real cell), the cell's clock only
+    (``cell``: not ready without it), or the host's only (``system``). See :mod:`vlacell.core.cellclock`."""
 
+    AUTO = "auto"
     SYSTEM = "system"
     CELL = "cell"
 
@@ -143,8 +145,9 @@ class ServiceSettings(BaseSettings):
     instance: str = Field(default="", description="instance name in liveliness tokens (default: Zenoh id)")
     bus: BusSettings = BusSettings()
     clock: ClockSource = Field(
-        default=ClockSource.SYSTEM,
-        description="system: the host's clock; cell: the twin's simulated time from the bus (use_sim_time)",
+        default=ClockSource.AUTO,
+        description="auto: the twin's simulated time from the bus when it ticks, else the host's; cell: the "
+        "twin's only (use_sim_time); system: the host's only",
     )
     http_host: str = "127.0.0.1"
     http_port: int = Field(default=8000, ge=0, le=65535, description="0 = pick a free port")

@@ -157,12 +157,17 @@ class Converter:
         try:
             message = decode(payload, encoding)
         except (SchemaError, DecodeError) as exc:
-            return [raw_record(key, bytes(payload), encoding, log_time_ns, str(exc))]
+            return [raw_record(key, bytes(payload), encoding, log_time_ns, str(exc)[:1000])]
+        except (RecursionError, OverflowError, MemoryError) as exc:  # a hostile payload the codec let through
+            return [
+                raw_record(key, bytes(payload), encoding, log_time_ns, f"undecodable: {type(exc).__name__}")
+            ]
         try:
             return self.convert_message(key, message, log_time_ns)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError, RecursionError) as exc:
             log.exception("could not convert a %s on %s; recording it raw", message.SCHEMA, key)
-            return [raw_record(key, bytes(payload), encoding, log_time_ns, f"conversion failed: {exc}")]
+            reason = f"conversion failed: {type(exc).__name__}: {str(exc)[:500]}"
+            return [raw_record(key, bytes(payload), encoding, log_time_ns, reason)]
 
     def convert_message(self, key: str, message: Message, log_time_ns: int) -> list[Record]:
         """The records of an already decoded message. Raises ``TypeError``/``ValueError`` for an odd field."""

@@ -55,13 +55,20 @@ def test_the_prompt_names_the_cube_and_the_box() -> None:
         parse_task("Pick up the green cube or the yellow cube and put it in the blue box.")
 
 
-def test_the_target_must_be_in_the_scene_and_unambiguous() -> None:
+def test_the_target_must_be_in_the_scene_and_no_colour_takes_the_nearest_cube() -> None:
     runner = ScriptedRunner(ScriptedConfig())
     out = runner.infer(obs((0.55, 0.0, 0.35), task="Put the cube in the box."))  # one cube: take it
     assert out.actions.shape == (15, 7)
     two = scene(GREEN, ("yellow", (0.5, -0.2, 0.02)))
-    with pytest.raises(RunnerError, match="ambiguous"):
-        runner.infer(obs((0.55, 0.0, 0.35), task="Put the cube in the box.", state=two))
+    # no colour named among several cubes (the reference's T6): the one nearest the TCP, kept for the task
+    near_yellow = runner.infer(obs((0.5, -0.15, 0.35), task="Put the cube in the box.", state=two))
+    assert near_yellow.actions[0, 1] < 0, "heads for the yellow cube at y = -0.2"
+    assert runner._chosen == "cube_yellow"
+    runner.infer(obs((0.6, 0.0, 0.35), task="Put the cube in the box.", state=two))  # now nearer green
+    assert runner._chosen == "cube_yellow", "the choice holds for the whole task"
+    runner.reset()
+    runner.infer(obs((0.6, 0.0, 0.35), task="Put the cube in the box.", state=two))
+    assert runner._chosen == "cube_green"
     with pytest.raises(RunnerError, match="the orange cube is not in the scene"):
         runner.infer(obs((0.55, 0.0, 0.35), task="Pick up the orange cube.", state=two))
     with pytest.raises(RunnerError, match="the black box is not in the scene"):

@@ -4,73 +4,23 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator
 from typing import Any
 
-import httpx
 import numpy as np
 import pytest
 
-from tests.conftest import Processes, listener, wait_http
+from tests.services.robot.conftest import Cell, chunk_now
 from vlacell.contracts.messages import (
-    ActionChunk,
     ControlMode,
     EpisodeEvent,
     EpisodeEventKind,
-    RobotState,
-    TwistCommand,
     encode,
     encoding_of,
 )
-from vlacell.contracts.reference import REFERENCE_ACTION_NAMES
 from vlacell.contracts.scenario import RandomScenario, ScenarioRequest
 from vlacell.contracts.topics import topic
-from vlacell.core.bus import Bus, Subscription
-from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
-
-
-class Cell:
-    def __init__(self, bus: Bus, url: str) -> None:
-        self.bus = bus
-        self.url = url
-        self.state: Subscription[RobotState] = bus.subscribe(topic("robot.state"), depth=4)
-
-    async def http(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        async with httpx.AsyncClient(base_url=self.url, timeout=15) as client:
-            return await client.request(method, path, **kwargs)
-
-    async def latest(self) -> RobotState:
-        while self.state.get_nowait() is not None:
-            pass
-        return (await asyncio.wait_for(self.state.get(), 5)).message
-
-    async def stream_twist(self, linear: tuple[float, float, float], seconds: float) -> None:
-        pub = self.bus.publisher(topic("robot.twist"))
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            pub.put(TwistCommand(header=pub.header(), linear_mps=linear, angular_radps=(0.0, 0.0, 0.0)))
-            await asyncio.sleep(1 / 30)
-        pub.close()
-
-
-@pytest.fixture
-async def cell(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[Cell]:
-    bus = Bus(listener(endpoint), cell=cell, service="tester")
-    await bus.open()
-    port = free_tcp_port()
-    proc, log = processes.start(
-        "-m", "vlacell.tools.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
-        "--http-port", str(port), "--log-level", "INFO", name="robot",
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{port}"
-    await asyncio.to_thread(wait_http, f"{url}/readyz", proc=proc, log=log, timeout_s=60)
-    await bus.wait_for_service("robot", timeout_s=10)
-    c = Cell(bus, url)
-    await asyncio.wait_for(c.state.get(), 10)
-    yield c
-    await bus.close()
 
 
 async def test_state_health_and_scenario(cell: Cell) -> None:
@@ -114,21 +64,53 @@ async def test_estop_latches_until_reset_over_http(cell: Cell) -> None:
     assert not state.estop_latched and state.applied_linear_mps[0] > 0
 
 
+async def test_a_chunk_outside_an_episode_never_moves_the_arm(cell: Cell) -> None:
+    pub = cell.bus.publisher(topic("policy.actions"))
+    await pub.wait_matched(timeout_s=10)
+    for _ in range(3):
+        pub.put(chunk_now(pub, (await cell.latest()).header.stamp_ns, n=150))
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(0.3)
+    state = await cell.latest()
+    assert state.mode is not ControlMode.CHUNK and max(abs(v) for v in state.applied_linear_mps) < 1e-6
+    metrics = (await cell.http("GET", "/metrics")).text
+    assert (
+        'vlacell_robot_chunks_refused_total{service="robot"' in metrics
+        and 'reason="no_episode"} 3' in metrics
+    )
+    # positive control: the same chunk inside an episode moves the arm
+    events = cell.bus.publisher(topic("episode.events"))
+    events.put(
+        EpisodeEvent(header=events.header(), episode_id="ep-c", kind=EpisodeEventKind.STARTED, task="t")
+    )
+    await asyncio.sleep(0.3)
+    pub.put(chunk_now(pub, (await cell.latest()).header.stamp_ns))
+    await asyncio.sleep(0.4)
+    assert (await cell.latest()).mode is ControlMode.CHUNK
+    events.put(EpisodeEvent(header=events.header(), episode_id="ep-c", kind=EpisodeEventKind.STOPPED))
+
+
 async def test_policy_chunk_runs_and_the_executor_asks_for_more(cell: Cell) -> None:
     requests = cell.bus.subscribe(topic("robot.chunk_request"))
     pub = cell.bus.publisher(topic("policy.actions"))
+    events = cell.bus.publisher(topic("episode.events"))
+    await pub.wait_matched(timeout_s=10)
+    events.put(
+        EpisodeEvent(header=events.header(), episode_id="ep-r", kind=EpisodeEventKind.STARTED, task="t")
+    )
     await asyncio.sleep(0.3)
     now = (await cell.latest()).header.stamp_ns
     n = 30
-    stamps = now + np.arange(1, n + 1, dtype=np.int64) * 33_333_333
-    actions = np.tile(np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
-    pub.put(ActionChunk(header=pub.header(), observation_stamp_ns=now, action_names=REFERENCE_ACTION_NAMES,
-                        target_stamps_ns=stamps, actions=actions))  # fmt: skip
+    pub.put(chunk_now(pub, now, n))
     await asyncio.sleep(0.4)
     state = await cell.latest()
     assert state.mode is ControlMode.CHUNK
     assert state.applied_linear_mps[1] == pytest.approx(0.05, abs=1e-6)
-    request = (await asyncio.wait_for(requests.get(), 3)).message
+    first = (await asyncio.wait_for(requests.get(), 3)).message  # the episode start asks at once
+    assert first.remaining_steps == 0 and first.last_chunk_stamp_ns == 0
+    request = first
+    while request.last_chunk_stamp_ns == 0:  # then, running the chunk, it asks for the next one at half
+        request = (await asyncio.wait_for(requests.get(), 3)).message
     assert request.remaining_steps <= n // 2 and request.last_chunk_stamp_ns == now
 
 

@@ -99,3 +99,16 @@ async def test_a_service_on_the_host_clock_ignores_the_cell_clock() -> None:
     async with running(runtime):
         names = [c.name for c in runtime.readiness()[1]]
         assert "cell clock" not in names and runtime.readiness()[0]
+
+
+async def test_before_any_tick_sleeps_follow_the_fallback_clock() -> None:
+    """A cell without a twin (``clock=auto`` on a real cell): time and sleeps are the host's."""
+    clock = CellClock(required=False)
+    start = clock.now_ns()
+    await asyncio.wait_for(clock.sleep(0.05), 1.0)
+    assert clock.now_ns() - start >= 50_000_000 and not clock.started
+    due = clock.now_ns() + 10**9
+    waiter = asyncio.create_task(clock.sleep_until(due))
+    await asyncio.sleep(0.05)
+    clock.advance(due)  # the twin appears: its time takes over at once
+    await asyncio.wait_for(waiter, 1.0)

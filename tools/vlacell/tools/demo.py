@@ -27,6 +27,7 @@ from vlacell.core.bus import Bus
 from vlacell.tools.cli import say
 from vlacell.tools.episode import ApiError, call
 from vlacell.tools.launch import TWIN_LINEAR_SCALE_MPS, Cell, CellError
+from vlacell.tools.stopping import stop_like_ctrl_c
 from vlacell.tools.up import add_cell_arguments, plan_from
 
 
@@ -154,6 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cell = Cell(plan_from(args, log_dir=out / "logs", recordings_dir=recordings, fixed_ports=False))
     started = time.monotonic()
     results: list[EpisodeResult] = []
+    stop_like_ctrl_c()
     try:
         cell.start()
         say(f"bringing the cell up ({', '.join(cell.launched)}; logs in {out / 'logs'}) ...")
@@ -163,6 +165,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CellError, ApiError, OSError) as exc:
         say(f"demo failed: {exc}", err=True)
         return 1
+    except KeyboardInterrupt:
+        say("demo interrupted: the cell is stopped", err=True)
+        return 130
     finally:
         codes = cell.stop()
     say("\n" + table(results))

@@ -166,6 +166,20 @@ class Cell:
                 started.append(name)
             log.info("started", extra={"service": name, "pid": proc.pid, "http_port": port})
 
+    def relaunch(self, name: str) -> Launched:
+        """Start ``name`` again with the same command line (its log is appended to). Its bus endpoint is the
+        same, so the others find it again. Raises ``KeyError`` for a service that was never started."""
+        old = self.launched[name]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+               PARENT_ENV: str(os.getpid())}  # fmt: skip
+        with old.log_path.open("ab") as sink:
+            proc = subprocess.Popen(old.argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
+                                    env=env, start_new_session=True)  # fmt: skip
+        launched = Launched(name, old.argv, proc, old.log_path, old.http_port)
+        self.launched[name] = launched
+        log.info("restarted", extra={"service": name, "pid": proc.pid})
+        return launched
+
     def failed(self) -> list[Launched]:
         """Services whose process has exited."""
         return [s for s in self.launched.values() if s.proc.poll() is not None]

@@ -3,8 +3,10 @@
 Embedded Zenoh network (peers on loopback, no router, no docker), the MuJoCo twin as robot backend, its
 cameras as camera sources, the scripted expert (or ``--policy-path DIR``) as policy, the recorder writing to
 ``--recordings-dir``. ``--router`` adds a local router process (routed topology: the services are its
-clients). Ctrl-C (SIGINT) or SIGTERM stops every service (SIGINT each, SIGKILL after 5 s); if a service exits
-on its own the others are stopped too and the exit status is 1.
+clients). Ctrl-C (SIGINT), SIGTERM or SIGHUP stops every service (SIGINT each, SIGKILL after 5 s); the services
+also die with this process when it is killed outright. A camera, policy or recorder that exits on its own is
+restarted with backoff (1, 2, 4, 8, 16 s; at most 5 times, like compose's ``on-failure``); the robot never is
+(a real arm's e-stop latch must not be cleared by a restart): when it exits, the cell stops, status 1.
 """
 
 from __future__ import annotations
@@ -69,8 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
     status = 0
+    restarts = Restarts()
     try:
         cell.start()
         say(f"starting cell {args.cell!r} ({', '.join(cell.launched)}); logs in {args.log_dir}/")
@@ -78,15 +81,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         say(ready_table(cell))
         say("Ctrl-C stops the cell.")
         while not stop.wait(0.5):
-            dead = cell.failed()
-            if dead:
-                for launched in dead:
-                    say(
-                        f"{launched.name} exited with {launched.proc.returncode}:\n{launched.log_tail()}",
-                        err=True,
-                    )
-                status = 1
-                break
+            for launched in cell.failed():
+                code = launched.proc.returncode
+                delay = restarts.next_delay(launched.name)
+                if delay is None:
+                    say(f"{launched.name} exited with {code} and is not restarted "
+                        f"({restarts.why_not(launched.name)}):\n{launched.log_tail()}", err=True)  # fmt: skip
+                    status = 1
+                    stop.set()
+                    break
+                say(f"{launched.name} exited with {code}; restarting it in {delay:.0f} s "
+                    f"(restart {restarts.count[launched.name]} of {MAX_RESTARTS})", err=True)  # fmt: skip
+                if stop.wait(delay):
+                    break
+                cell.relaunch(launched.name)
     except CellError as exc:
         say(f"the cell did not come up: {exc}", err=True)
         status = 1
@@ -97,6 +105,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     bad = {name: code for name, code in codes.items() if code != 0}
     say("stopped" + (f" (exit codes {bad})" if bad else ""))
     return status or (1 if bad else 0)
+
+
+#: the signals that stop the cell (every child is stopped, then this process exits)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: services ``vlacell up`` restarts when they exit: never the robot (a real arm's e-stop latch must survive)
+RESTARTABLE = frozenset({"camera", "policy", "recorder"})
+#: restarts per service before ``vlacell up`` gives up (like compose's ``on-failure:5``)
+MAX_RESTARTS = 5
+
+
+class Restarts:
+    """Restart bookkeeping: exponential backoff (1, 2, 4, 8, 16 s), at most :data:`MAX_RESTARTS` per service."""
+
+    def __init__(self) -> None:
+        self.count: dict[str, int] = {}
+
+    def next_delay(self, name: str) -> float | None:
+        """Seconds to wait before restarting ``name``, or None when it must not be restarted."""
+        if name not in RESTARTABLE or self.count.get(name, 0) >= MAX_RESTARTS:
+            return None
+        self.count[name] = self.count.get(name, 0) + 1
+        return float(2 ** (self.count[name] - 1))
+
+    def why_not(self, name: str) -> str:
+        if name not in RESTARTABLE:
+            return "the robot service is never restarted: its e-stop latch must not be cleared by a restart"
+        return f"it already restarted {MAX_RESTARTS} times"
 
 
 def ready_table(cell: Cell) -> str:

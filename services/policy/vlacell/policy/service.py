@@ -88,6 +88,8 @@ class PolicyService(Service):
         self.task = settings.default_task
         self.enabled = settings.run_without_episode
         self.generation = 0  # +1 per episode start / stop: a chunk of an older generation is discarded
+        self.owner_losses = 0  # episodes ended because their owner (the recorder) vanished
+        self._episode_owner = ""
         self.chunks_in_generation = 0
         self.chunks_published = self.requests = self.discarded = 0
         self.rejections: Counter[str] = Counter()
@@ -119,6 +121,7 @@ class PolicyService(Service):
         runtime.consume(bus.subscribe(ROBOT_CHUNK_REQUEST), self._on_request, "requests")
         runtime.spawn(self._work(), "inference")
         runtime.spawn(self._retry(), "retry")
+        runtime.spawn(self._watch_owner(runtime), "episode-owner")
         if self.enabled:
             self._wanted.set()
 
@@ -135,6 +138,7 @@ class PolicyService(Service):
             async with self._runner_lock:
                 await asyncio.to_thread(self.runner.reset)
             self.episode_id, self.task = event.episode_id, event.task or self.settings.default_task
+            self._episode_owner = event.header.source
             self.enabled = True
             log.info("episode started", extra={"episode": event.episode_id, "task": self.task})
             self._wanted.set()
@@ -142,6 +146,19 @@ class PolicyService(Service):
             self.episode_id, self.task = None, self.settings.default_task
             self.enabled = self.settings.run_without_episode
             log.info("episode stopped", extra={"episode": event.episode_id, "outcome": str(event.outcome)})
+
+    async def _watch_owner(self, runtime: ServiceRuntime) -> None:
+        """An episode whose owner (the service that started it: the recorder) vanished is over: stop inferring."""
+        while True:
+            await asyncio.sleep(self.settings.liveness_period_ms / 1000)
+            owner = self._episode_owner
+            if self.episode_id is not None and owner and not runtime.bus.alive().get(owner):
+                log.error("the episode owner vanished mid-episode: inference stops",
+                          extra={"episode": self.episode_id, "owner": owner})  # fmt: skip
+                self.owner_losses += 1
+                self.generation += 1
+                self.episode_id, self.task = None, self.settings.default_task
+                self.enabled = self.settings.run_without_episode
 
     async def _on_request(self, _request: ChunkRequest) -> None:
         self.requests += 1

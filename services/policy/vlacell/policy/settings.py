@@ -57,6 +57,9 @@ class PolicySettings(ServiceSettings):
         le=10_000,
         description="after a rejected observation, try the next one this much later",
     )
+    liveness_period_ms: int = Field(
+        default=50, gt=0, le=10_000, description="how often the episode owner's presence is checked"
+    )
     retry_interval_ms: int = Field(
         default=250, gt=0, description="while enabled and no chunk was sent yet, try this often"
     )

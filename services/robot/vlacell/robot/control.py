@@ -278,11 +278,6 @@ class ControlLoop:
             reset, box.estop_reset = box.estop_reset, False
             hold, box.hold = box.hold, False
             chunk_mode = box.chunk_mode
-        if hold:  # the event loop already emptied the executor (in order with the chunks it adds)
-            self._twist_cmd = None
-            self._pose = None
-            self._joint = None
-            self._mode = ControlMode.HOLD
         for fn, future in calls:
             try:
                 future.set_result(fn(self.backend))
@@ -314,6 +309,14 @@ class ControlLoop:
             self._mode = ControlMode.JOINT
         if gripper is not None:
             self._gripper_target = gripper
+        if hold:
+            # After the commands of this tick: an episode start or stop wins over a teleop command that reached
+            # the mailbox in the same tick (the event loop's tasks hand them over in no fixed order). The event
+            # loop already emptied the executor, in order with the chunks it adds.
+            self._twist_cmd = None
+            self._pose = None
+            self._joint = None
+            self._mode = ControlMode.HOLD
         if chunk_mode and self._mode not in (ControlMode.TWIST, ControlMode.POSE, ControlMode.JOINT):
             self._mode = ControlMode.CHUNK
 

@@ -22,6 +22,7 @@ from vlacell.contracts.messages import (
     ControlMode,
     EpisodeEvent,
     EpisodeEventKind,
+    EstopCommand,
     GripperCommand,
     JointCommand,
     ObjectPose,
@@ -39,6 +40,7 @@ from vlacell.contracts.topics import (
     EPISODE_EVENTS,
     POLICY_ACTIONS,
     ROBOT_CHUNK_REQUEST,
+    ROBOT_ESTOP,
     ROBOT_GRIPPER,
     ROBOT_JOINT,
     ROBOT_POSE,
@@ -154,6 +156,12 @@ class RobotService(Service):
         self.frames_published = 0
         self.episode_resets = 0
         self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
+        self.chunks_refused: dict[str, int] = {}  # reason -> chunks (or steps) refused
+        self._refuse_log = RateLimitedLog(log)
+        self.episode_id: str | None = None
+        self.owner_losses = 0  # episodes ended because the recorder (or the policy) vanished
+        self._episode_owner = ""  # the service that started the running episode (the recorder)
+        self._chunk_owner = ""  # the service whose chunk runs (the policy)
         self._fresh_after_ns: int | None = None
         self._awaiting_chunk = False  # a chunk request went out and no chunk was accepted since
         self._last_request_host_ns = 0
@@ -210,6 +218,11 @@ class RobotService(Service):
         runtime.consume(bus.subscribe(ROBOT_GRIPPER), self._on_gripper, "consume-robot.gripper")
         runtime.consume(bus.subscribe(POLICY_ACTIONS), self._on_chunk, "consume-policy.actions")
         runtime.consume(bus.subscribe(EPISODE_EVENTS), self._on_episode, "episode-events")
+        # E-stop on the bus: handled on the delivery thread, straight into the mailbox (never queued behind
+        # other commands or the event loop's backlog).
+        bus.subscribe(ROBOT_ESTOP, callback=lambda received: self._on_estop(received.message))
+        self._bus = bus
+        runtime.spawn(self._watch_liveness(), "liveness")
 
     async def stop(self) -> None:
         if self.loop is not None:
@@ -267,9 +280,15 @@ class RobotService(Service):
         log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind),
                                                   "steps_dropped": dropped})  # fmt: skip
         self._fresh_after_ns = None
+        self.episode_id = event.episode_id if event.kind is EpisodeEventKind.STARTED else None
+        self._episode_owner = event.header.source
         if self.settings.lockstep and self.loop is not None:
             # lockstep: as fast as the cores allow inside an episode, paced to wall time between episodes
             self.loop.set_realtime(event.kind is not EpisodeEventKind.STARTED)
+        if event.kind is EpisodeEventKind.STARTED:
+            # Ask the policy at once, and take only chunks computed from observations of this episode (a chunk
+            # that raced ahead of this event was refused: the request makes the policy answer again).
+            self._fresh_after_ns = self.latest.header.stamp_ns if self.latest is not None else 0
         if event.kind is not EpisodeEventKind.STARTED or event.scenario is None:
             return
         sim = self.sim
@@ -307,7 +326,14 @@ class RobotService(Service):
                 "episode scenario refused", extra={"episode": event.episode_id, "error": str(exc)[:500]}
             )
 
+    def _refuse(self, reason: str, detail: str, **fields: Any) -> None:
+        self.chunks_refused[reason] = self.chunks_refused.get(reason, 0) + 1
+        self._refuse_log.warning(f"refuse:{reason}", f"chunk refused: {detail}", reason=reason, **fields)
+
     def _on_chunk(self, chunk: ActionChunk) -> None:
+        if self.episode_id is None and not self.settings.accept_chunks_outside_episodes:
+            self._refuse("no_episode", "no episode is running (queued motion only ever belongs to one)")
+            return
         fresh_after = self._fresh_after_ns
         if fresh_after is not None:
             if chunk.observation_stamp_ns < fresh_after:
@@ -320,23 +346,71 @@ class RobotService(Service):
                 return
             self._fresh_after_ns = None
         if chunk.action_names != self.settings.action_names:
-            log.warning("chunk with unexpected action names rejected",
-                        extra={"names": chunk.action_names, "expected": self.settings.action_names})  # fmt: skip
+            self._refuse(
+                "action_names", f"action names {chunk.action_names} are not {self.settings.action_names}"
+            )
             return
         assert self.loop is not None
         # Steps are timed on the backend's clock (the twin's simulated time tracks wall time in realtime mode).
         now = self.latest.header.stamp_ns if self.latest is not None else chunk.observation_stamp_ns
+        horizon_ns = round(self.settings.max_queue_horizon_s * 1e9)
+        within = chunk.target_stamps_ns <= now + horizon_ns
+        if not bool(within[0]):
+            self._refuse("horizon", f"its first step lies over {self.settings.max_queue_horizon_s:g} s ahead")
+            return
         result = self.executor.add_chunk(
-            chunk.target_stamps_ns, chunk.actions, chunk.observation_stamp_ns, now
+            chunk.target_stamps_ns[within], chunk.actions[within], chunk.observation_stamp_ns, now
         )
+        if not bool(within.all()):
+            self._refuse("horizon", f"steps beyond {self.settings.max_queue_horizon_s:g} s dropped",
+                         dropped=int((~within).sum()))  # fmt: skip
         self.chunks_received += 1
         if result.dropped_past:
             log.info("chunk steps already past dropped", extra={"dropped": result.dropped_past})
         self._awaiting_chunk = False
+        self._chunk_owner = chunk.header.source
         box = self._box()
         with box.lock:
             box.chunk_mode = True
         self.loop.wake()
+
+    def _on_estop(self, command: EstopCommand) -> None:
+        """Delivery thread: latch the e-stop now (the control thread applies it on its next tick)."""
+        box = self._box()
+        with box.lock:
+            box.estop = f"bus: {command.reason} (from {command.header.source})"
+        if self.loop is not None:
+            self.loop.wake()
+
+    async def _watch_liveness(self) -> None:
+        """Queued motion needs its owners: hold when the episode owner (the recorder) vanishes mid-episode, or
+        the policy vanishes while its chunk runs. Checked every ``liveness_period_ms``; the bound is that plus
+        the time the network takes to withdraw a dead session's token (a closed TCP link: milliseconds)."""
+        period_s = self.settings.liveness_period_ms / 1000
+        while True:
+            await asyncio.sleep(period_s)
+            alive = self._bus.alive()
+            loop = self.loop
+            if loop is None:
+                continue
+            if self.episode_id is not None and not alive.get(self._episode_owner):
+                self._lost(f"the episode owner ({self._episode_owner}) vanished mid-episode")
+                self.episode_id = None
+            elif loop.mode is ControlMode.CHUNK and self._chunk_owner and not alive.get(self._chunk_owner):
+                self._lost(f"the chunk's publisher ({self._chunk_owner}) vanished while its chunk ran")
+
+    def _lost(self, why: str) -> None:
+        self.owner_losses += 1
+        dropped = self.executor.clear()
+        box = self._box()
+        with box.lock:
+            box.chunk_mode = False
+            box.hold = True
+        self._fresh_after_ns = None
+        self._awaiting_chunk = False
+        if self.settings.lockstep and self.loop is not None:
+            self.loop.set_realtime(True)
+        log.error(f"holding: {why}", extra={"steps_dropped": dropped})
 
     # -- lockstep (control thread) ---------------------------------------------------------------------
 
@@ -508,4 +582,26 @@ class RobotService(Service):
         chunks.add(self.chunks_received)
         late.add(self.executor.dropped_late)
         frames.add(self.frames_published)
-        return [ticks, chunks, late, frames, chunk_ticks, starved, applied, rtf, held, held_out]
+        refused = Metric(
+            "vlacell_robot_chunks_refused_total", "counter", "chunks (or their steps) refused, by reason"
+        )
+        for reason, count in sorted(self.chunks_refused.items()):
+            refused.add(count, reason=reason)
+        lost = Metric(
+            "vlacell_robot_owner_losses_total", "counter", "holds because the recorder or policy vanished"
+        )
+        lost.add(self.owner_losses)
+        return [
+            ticks,
+            chunks,
+            late,
+            frames,
+            chunk_ticks,
+            starved,
+            applied,
+            rtf,
+            held,
+            held_out,
+            refused,
+            lost,
+        ]

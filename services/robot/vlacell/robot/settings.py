@@ -35,6 +35,19 @@ class RobotSettings(ServiceSettings):
     chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
+    accept_chunks_outside_episodes: bool = Field(
+        default=False,
+        description="run policy chunks with no episode running (a policy with run_without_episode)",
+    )
+    max_queue_horizon_s: float = Field(
+        default=5.0, gt=0.0, le=60.0, description="chunk steps further ahead than this are dropped (s)"
+    )
+    liveness_period_ms: int = Field(
+        default=50,
+        gt=0,
+        le=10_000,
+        description="how often the episode owner's and policy's presence is checked",
+    )
     lockstep: bool = Field(
         default=False,
         description="twin: inside episodes run as fast as the cores allow and hold the simulated time while a "

@@ -31,6 +31,7 @@ from vlacell.contracts.messages.policy import ActionChunk, Observation
 from vlacell.contracts.messages.robot import (
     ChunkRequest,
     ControlMode,
+    EstopCommand,
     GripperCommand,
     JointCommand,
     PoseCommand,
@@ -49,6 +50,7 @@ __all__ = [
     "DecodeError",
     "EpisodeEvent",
     "EpisodeEventKind",
+    "EstopCommand",
     "FrameSet",
     "GripperCommand",
     "Header",

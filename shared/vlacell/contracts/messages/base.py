@@ -20,6 +20,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 from pydantic.functional_validators import AfterValidator, PlainValidator
 
+from vlacell.contracts.limits import MAX_SEQ, MAX_STAMP_NS
+
 #: dtypes that may travel as array fields (fixed-size, little-endian on the wire).
 WIRE_DTYPES: frozenset[str] = frozenset(
     {"uint8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool"}
@@ -117,8 +119,8 @@ class Header(BaseModel):
 
     model_config = MessageConfig.config
 
-    stamp_ns: int = Field(ge=0)
-    seq: int = Field(ge=0)
+    stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    seq: int = Field(ge=0, le=MAX_SEQ)
     source: str = Field(min_length=1, max_length=128)
     frame_id: str = Field(default="", max_length=128)
 

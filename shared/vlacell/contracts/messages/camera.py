@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Self
+from typing import Annotated, Self
 
 from pydantic import Field, model_validator
 
+from vlacell.contracts.limits import MAX_CAMERAS, MAX_IMAGE_SIDE_PX
 from vlacell.contracts.messages.base import Message, NDArray, register
 
 
@@ -29,8 +30,8 @@ class CameraFrame(Message):
     VERSION = 1
 
     camera: str = Field(min_length=1, max_length=64)
-    width_px: int = Field(gt=0, le=16384)
-    height_px: int = Field(gt=0, le=16384)
+    width_px: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
+    height_px: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
     pixel_format: PixelFormat
     pixels: NDArray | None = None
     jpeg: bytes | None = None
@@ -65,9 +66,11 @@ class FrameSet(Message):
     SCHEMA = "vlacell.camera.FrameSet"
     VERSION = 1
 
-    frames: tuple[CameraFrame, ...]
+    frames: tuple[CameraFrame, ...] = Field(max_length=MAX_CAMERAS)
     complete: bool
-    missing: dict[str, str] = Field(default_factory=dict)
+    missing: dict[str, Annotated[str, Field(max_length=500)]] = Field(
+        default_factory=dict, max_length=MAX_CAMERAS
+    )
 
     @model_validator(mode="after")
     def _check_consistency(self) -> Self:

@@ -14,6 +14,10 @@ Decoding views arrays straight out of the received buffer (no copy) and makes th
 
 The schema name and version travel in the Zenoh encoding: ``application/x-vlacell;<schema>/<version>``.
 :func:`decode` checks it before touching the payload. Pure functions, thread-safe.
+
+Bounds (:mod:`vlacell.contracts.limits`), each a :class:`DecodeError`: the body nests at most ``MAX_NESTING``
+(32) levels, carries at most ``MAX_BLOBS`` (256) blobs, and every integer fits int64; the models then bound
+their own fields (stamps below 2**62, chunk length and horizon, image sizes, speeds).
 """
 
 from __future__ import annotations
@@ -27,12 +31,14 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from vlacell.contracts.limits import MAX_BLOBS, MAX_NESTING
 from vlacell.contracts.messages.base import WIRE_NUMPY_DTYPES, Message, SchemaError, lookup
 
 MAGIC = b"VLC\x01"
 MIME = "application/x-vlacell"
 _PREFIX = struct.Struct("<4sI")
 _ALIGN = 8
+MAX_INT = 2**63 - 1
 
 
 class DecodeError(ValueError):
@@ -112,7 +118,9 @@ def encode(message: Message) -> bytes:
     return b"".join(parts)
 
 
-def _load(value: Any, buf: memoryview, table: list[tuple[int, int]]) -> Any:
+def _load(value: Any, buf: memoryview, table: list[tuple[int, int]], depth: int = 0) -> Any:
+    if depth > MAX_NESTING:
+        raise DecodeError(f"JSON body nests deeper than {MAX_NESTING} levels")
     if isinstance(value, dict):
         if "$blob" in value:
             offset, nbytes = _blob(value["$blob"], table)
@@ -129,9 +137,11 @@ def _load(value: Any, buf: memoryview, table: list[tuple[int, int]]) -> Any:
         if "$bytes" in value:
             offset, nbytes = _blob(value["$bytes"], table)
             return bytes(buf[offset : offset + nbytes])
-        return {k: _load(v, buf, table) for k, v in value.items()}
+        return {k: _load(v, buf, table, depth + 1) for k, v in value.items()}
     if isinstance(value, list):
-        return [_load(v, buf, table) for v in value]
+        return [_load(v, buf, table, depth + 1) for v in value]
+    if type(value) is int and not -MAX_INT <= value <= MAX_INT:
+        raise DecodeError(f"integer {str(value)[:20]}... is outside the int64 range")
     return value
 
 
@@ -153,10 +163,14 @@ def decode_as[M: Message](cls: type[M], payload: bytes | bytearray | memoryview)
         raise DecodeError(f"JSON body of {length} bytes runs past the {buf.nbytes}-byte payload")
     try:
         doc = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + length]))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError(f"JSON body unreadable: {exc}") from exc
+    except RecursionError as exc:  # a body nested thousands deep
+        raise DecodeError("JSON body nests too deep to read") from exc
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of thousands of digits
+        raise DecodeError(f"JSON body unreadable: {str(exc)[:200]}") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("blobs"), list) or "body" not in doc:
         raise DecodeError("JSON body lacks 'blobs' and 'body'")
+    if len(doc["blobs"]) > MAX_BLOBS:
+        raise DecodeError(f"{len(doc['blobs'])} blobs (at most {MAX_BLOBS})")
     section = _align(_PREFIX.size + length)
     table: list[tuple[int, int]] = []
     for entry in doc["blobs"]:
@@ -169,6 +183,8 @@ def decode_as[M: Message](cls: type[M], payload: bytes | bytearray | memoryview)
         return cls.model_validate(body)
     except ValidationError as exc:
         raise DecodeError(f"{cls.SCHEMA} v{cls.VERSION} failed validation: {exc}") from exc
+    except RecursionError as exc:
+        raise DecodeError(f"{cls.SCHEMA} v{cls.VERSION}: the body nests too deep to validate") from exc
 
 
 def decode(payload: bytes | bytearray | memoryview, encoding: str) -> Message:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Self
+from typing import Annotated, Self
 
 import numpy as np
 from pydantic import Field, model_validator
 
+from vlacell.contracts.limits import MAX_CHUNK_HORIZON_NS, MAX_CHUNK_STEPS, MAX_STAMP_NS, MAX_VECTOR_DIMS
 from vlacell.contracts.messages.base import Message, array, register
 from vlacell.contracts.messages.camera import FrameSet
 
@@ -17,27 +18,41 @@ class ActionChunk(Message):
 
     - ``observation_stamp_ns``: the stamp of the observation the chunk was computed from (the capture time of
       its oldest camera frame, on the devices' clock: the robot schedules the steps on that clock).
-    - ``target_stamps_ns``: int64 ``(T,)``, when each step should be applied (ns since the epoch).
-    - ``actions``: float32 ``(T, D)``, in the units named by ``action_names`` (``D`` entries).
+    - ``target_stamps_ns``: int64 ``(T,)``, when each step should be applied (ns since the epoch): strictly
+      increasing, none before the observation, the last at most ``MAX_CHUNK_HORIZON_NS`` (60 s) after it.
+    - ``actions``: float32 ``(T, D)``, in the units named by ``action_names`` (``D`` entries); at most
+      ``MAX_CHUNK_STEPS`` (1000) steps.
     """
 
     SCHEMA = "vlacell.policy.ActionChunk"
     VERSION = 1
 
-    observation_stamp_ns: int = Field(ge=0)
-    action_names: tuple[str, ...] = Field(min_length=1)
+    observation_stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    action_names: tuple[Annotated[str, Field(max_length=64)], ...] = Field(
+        min_length=1, max_length=MAX_VECTOR_DIMS
+    )
     target_stamps_ns: array(dtype="int64", shape=(None,))  # type: ignore[valid-type]
     actions: array(dtype="float32", shape=(None, None))  # type: ignore[valid-type]
 
     @model_validator(mode="after")
     def _check_shapes(self) -> Self:
         steps, dims = self.actions.shape
+        if steps > MAX_CHUNK_STEPS:
+            raise ValueError(f"a chunk holds at most {MAX_CHUNK_STEPS} steps, got {steps}")
         if steps == 0 or self.target_stamps_ns.shape != (steps,):
             raise ValueError(
                 f"{steps} action steps need as many target stamps, got {self.target_stamps_ns.shape}"
             )
         if dims != len(self.action_names):
             raise ValueError(f"actions have {dims} dimensions but {len(self.action_names)} names")
+        first, last = int(self.target_stamps_ns[0]), int(self.target_stamps_ns[-1])
+        if first < self.observation_stamp_ns:
+            raise ValueError("target_stamps_ns must not lie before the observation")
+        if last - self.observation_stamp_ns > MAX_CHUNK_HORIZON_NS:
+            raise ValueError(
+                f"the chunk's last step lies {(last - self.observation_stamp_ns) / 1e9:.1f} s after the observation "
+                f"(at most {MAX_CHUNK_HORIZON_NS / 1e9:.0f} s)"
+            )
         if not bool((self.target_stamps_ns[1:] > self.target_stamps_ns[:-1]).all()):
             raise ValueError("target_stamps_ns must be strictly increasing")
         if not bool(np.isfinite(self.actions).all()):
@@ -58,7 +73,7 @@ class Observation(Message):
     VERSION = 1
 
     frames: FrameSet
-    state_names: tuple[str, ...]
+    state_names: tuple[Annotated[str, Field(max_length=64)], ...] = Field(max_length=MAX_VECTOR_DIMS)
     state: array(dtype="float32", shape=(None,))  # type: ignore[valid-type]
     task: str = Field(default="", max_length=1000)
 

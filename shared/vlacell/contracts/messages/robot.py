@@ -12,6 +12,12 @@ from typing import Self
 
 from pydantic import Field, model_validator
 
+from vlacell.contracts.limits import (
+    MAX_CHUNK_STEPS,
+    MAX_COMMAND_SPEED_MPS,
+    MAX_COMMAND_SPEED_RADPS,
+    MAX_STAMP_NS,
+)
 from vlacell.contracts.messages.base import Message, register
 
 Vec3 = tuple[float, float, float]
@@ -68,7 +74,7 @@ class RobotState(Message):
     estop_latched: bool = False
     protective_stop: bool = False
     safety_reasons: tuple[str, ...] = ()
-    applied_observation_stamp_ns: int | None = Field(default=None, ge=0)
+    applied_observation_stamp_ns: int | None = Field(default=None, ge=0, le=MAX_STAMP_NS)
 
     @model_validator(mode="after")
     def _check_quaternion(self) -> Self:
@@ -102,8 +108,8 @@ class PoseCommand(Message):
 
     position_m: Vec3
     orientation_xyzw: Quat
-    max_linear_speed_mps: float = Field(default=0.1, gt=0.0)
-    max_angular_speed_radps: float = Field(default=0.5, gt=0.0)
+    max_linear_speed_mps: float = Field(default=0.1, gt=0.0, le=MAX_COMMAND_SPEED_MPS)
+    max_angular_speed_radps: float = Field(default=0.5, gt=0.0, le=MAX_COMMAND_SPEED_RADPS)
 
     @model_validator(mode="after")
     def _check_quaternion(self) -> Self:
@@ -119,7 +125,7 @@ class JointCommand(Message):
     VERSION = 1
 
     positions_rad: Joints
-    max_joint_speed_radps: float = Field(default=0.5, gt=0.0)
+    max_joint_speed_radps: float = Field(default=0.5, gt=0.0, le=MAX_COMMAND_SPEED_RADPS)
 
 
 @register
@@ -143,6 +149,18 @@ class ChunkRequest(Message):
     SCHEMA = "vlacell.robot.ChunkRequest"
     VERSION = 1
 
-    remaining_steps: int = Field(ge=0)
-    remaining_s: float = Field(ge=0.0)
-    last_chunk_stamp_ns: int = Field(ge=0)
+    remaining_steps: int = Field(ge=0, le=MAX_CHUNK_STEPS * 2)
+    remaining_s: float = Field(ge=0.0, le=3600.0)
+    last_chunk_stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+
+
+@register
+class EstopCommand(Message):
+    """Latch the e-stop (anyone may stop the arm; only the robot's ``POST /estop/reset`` clears it).
+
+    The robot handles it on the bus's delivery thread, ahead of every queued command."""
+
+    SCHEMA = "vlacell.robot.EstopCommand"
+    VERSION = 1
+
+    reason: str = Field(min_length=1, max_length=200)

@@ -243,3 +243,36 @@ def test_resets_are_deterministic(shared_sim: TwinSim) -> None:
         runs.append(shared_sim.state())
     np.testing.assert_array_equal(runs[0].joint_positions_rad, runs[1].joint_positions_rad)
     assert runs[0].stamp_ns == runs[1].stamp_ns
+
+
+@pytest.mark.parametrize(
+    ("name", "profile"),
+    [
+        ("x", [((0.15, 0.0, 0.0), 1.0), ((0.0, 0.0, 0.0), 0.5)]),
+        ("y", [((0.0, 0.15, 0.0), 1.0), ((0.0, 0.0, 0.0), 0.5)]),
+        ("down", [((0.0, 0.0, -0.1), 1.0), ((0.0, 0.0, 0.0), 0.5)]),
+        ("up", [((0.0, 0.0, 0.1), 1.0), ((0.0, 0.0, 0.0), 0.5)]),
+        ("reversal", [((0.1, -0.1, 0.05), 1.5), ((-0.1, 0.1, -0.05), 1.5), ((0.0, 0.0, 0.0), 0.5)]),
+        ("fast-down", [((0.0, 0.0, -0.25), 0.6), ((0.0, 0.0, 0.0), 0.5)]),
+        ("fast-xy", [((0.2, 0.15, 0.0), 0.8), ((0.0, 0.0, 0.0), 0.5)]),
+    ],
+)
+def test_the_tcp_speed_stays_within_ten_percent_of_the_command(
+    sim: TwinSim, name: str, profile: list[tuple[tuple[float, float, float], float]]
+) -> None:
+    """Commands ramp like the safety layer's (2 m/s^2); the measured TCP speed never exceeds the largest command
+    of the last 100 ms by more than 10 % (a servo that lags a stop coasts below that, it does not overshoot)."""
+    sim.reset(Scenario.default())
+    dt = sim.config.control_period_s
+    cmd: NDArray[np.float64] = np.zeros(3)
+    recent: list[float] = []
+    worst = 0.0
+    for target, seconds in profile:
+        for _ in range(round(seconds / dt)):
+            cmd = np.asarray(cmd + np.clip(np.array(target) - cmd, -2.0 * dt, 2.0 * dt), dtype=np.float64)
+            sim.step(cmd, np.zeros(3))
+            measured = float(np.linalg.norm(sim.state().tcp_linear_mps))
+            recent = [*recent[-12:], float(np.linalg.norm(cmd))]
+            if max(recent) > 0.02:
+                worst = max(worst, measured / max(recent) - 1.0)
+    assert worst <= 0.10, f"{name}: the TCP ran {100 * worst:.0f} % faster than commanded"

@@ -13,10 +13,12 @@ from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
+    ClockTick,
     ControlMode,
     DecodeError,
     EpisodeEvent,
     EpisodeEventKind,
+    EstopCommand,
     FrameSet,
     GripperCommand,
     Header,
@@ -85,6 +87,8 @@ def examples() -> list[Message]:
         JointCommand(header=H, positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0)),
         GripperCommand(header=H, position_m=0.01),
         ChunkRequest(header=H, remaining_steps=20, remaining_s=0.66, last_chunk_stamp_ns=5),
+        ClockTick(header=H, real_time_factor=0.42, paused=False),
+        EstopCommand(header=H, reason="operator pressed the button"),
         SceneState(
             header=H,
             objects=(

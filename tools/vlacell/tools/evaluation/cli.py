@@ -15,7 +15,6 @@ import argparse
 import asyncio
 import json
 import shlex
-import signal
 import statistics
 import sys
 import time
@@ -27,6 +26,7 @@ from vlacell.tools.cli import say
 from vlacell.tools.evaluation.plan import SuiteError, load_suite
 from vlacell.tools.evaluation.report import build, place_rate, write_report
 from vlacell.tools.evaluation.runner import EvalError, EvalOptions, read_done, run_jobs
+from vlacell.tools.stopping import stop_like_ctrl_c
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -34,11 +34,6 @@ def _size(text: str) -> tuple[int, int]:
     if not sep or not width.isdigit() or not height.isdigit() or not (16 <= int(width) <= 4096):
         raise argparse.ArgumentTypeError(f"a camera size is WIDTHxHEIGHT, e.g. 256x256, got {text!r}")
     return int(width), int(height)
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    """SIGTERM ends the run like Ctrl-C: the current trials stop, the finished ones are kept."""
-    raise KeyboardInterrupt
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -107,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             sink.write(json.dumps(row) + "\n")
             sink.flush()
 
-        signal.signal(signal.SIGTERM, _interrupt)
+        stop_like_ctrl_c()  # SIGTERM / SIGHUP: the current trials stop, the finished ones are kept
         try:
             if jobs:
                 rtfs = asyncio.run(run_jobs(options, jobs, keep, lambda line: say(line, err=True)))

@@ -47,8 +47,12 @@ _HALF = CUBE_SIZE_M / 2
 log = logging.getLogger(__name__)
 
 
-#: fraction of the kv / kp velocity feed-forward per arm joint (shoulder pan, lift, elbow, wrists 1-3)
-SERVO_LEAD_FRACTION = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+#: fraction of the kv / kp velocity feed-forward per arm joint (shoulder pan, lift, elbow, wrists 1-3). Wrist 1
+#: carries the arm's pitch through every vertical move: without a lead (a little more than its own lag, for the
+#: coupling with the elbow) it lags, the TCP tilts, and the measured TCP speed overshoots the command by up to
+#: 65 % (a 0.25 m/s descent); with this lead, by at most 8 % over the moves of the twin's speed test. Wrists 2
+#: and 3 carry no load worth leading.
+SERVO_LEAD_FRACTION = np.array([1.0, 1.0, 1.0, 1.2, 0.0, 0.0])
 
 
 class TwinError(BackendError):
