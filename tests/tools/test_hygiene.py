@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,9 +28,11 @@ TASK = "Pick up the green cube and put it in the blue box."
 
 
 def processes_with(marker: str) -> list[str]:
-    """Command lines of live processes that contain ``marker`` (the cell name, or a unique path)."""
+    """Command lines of live processes that contain ``marker`` (``--cell NAME``, or a unique path) followed by a
+    space or the end of the line."""
     out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True, check=True).stdout
-    return [line for line in out.splitlines()[1:] if marker in line and "ps -eo" not in line]
+    pattern = re.compile(re.escape(marker.rstrip()) + r"(\s|$)")
+    return [line for line in out.splitlines()[1:] if pattern.search(line) and "ps -eo" not in line]
 
 
 def start_logged(log: Path, *argv: str) -> subprocess.Popen[bytes]:
@@ -148,7 +151,10 @@ def test_demo_leaves_no_process_behind(tmp_path: Path, cell: str, how: str) -> N
     while "episode 1:" not in log.read_text(errors="replace"):
         assert demo.poll() is None and time.monotonic() < deadline, log.read_text(errors="replace")
         time.sleep(0.3)
-    assert len(processes_with(f"--cell {cell} ")) == 4, "the positive control: four services run"
+    running = processes_with(f"--cell {cell}")
+    services = {svc for svc in ("demo", "camera", "policy", "recorder", "robot") for line in running
+                if f"vlacell.tools.cli {svc} " in line}  # fmt: skip
+    assert services == {"demo", "camera", "policy", "recorder", "robot"}, ("the positive control", running)
     demo.send_signal(getattr(signal, how))
     code = demo.wait(30)
     assert code in (130, -signal.SIGKILL), (code, log.read_text(errors="replace")[-2000:])

@@ -174,7 +174,7 @@ async def test_evaluation_compares_predicted_with_recorded_actions(
         settings = ReplaySettings(cell=cell, bus=connector(endpoint))
         args = argparse.Namespace(file=recording, report=tmp_path / "eval.json", query_every_s=0.5, timeout_s=20.0,
                                   linear_scale_mps=0.15, angular_scale_radps=0.25)  # fmt: skip
-        assert await run_evaluation(open_episode(recording), settings, args) == 0
+        assert await run_evaluation(open_episode(recording), None, settings, args) == 0
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["task"] == TASK and report["queries"] >= 3 and report["unanswered"] == 0
     summary = report["summary"]

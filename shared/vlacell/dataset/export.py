@@ -56,7 +56,7 @@ from vlacell.dataset.resample import (
     iter_episode_frames,
     plan_episode,
 )
-from vlacell.mcap.reader import RecordingError, open_episode
+from vlacell.mcap.reader import EpisodeFile, RecordingError, open_episode
 
 log = logging.getLogger(__name__)
 
@@ -207,7 +207,7 @@ def plan_export(
             plan.episodes.append(Selected(name, opener, episode, task, episode_id, outcome, source.truncated))
         except EPISODE_ERRORS as exc:
             plan.errors.append((name, _reason(name, exc)))
-            log.error("cannot export %s: %s", name, exc)
+            log.info("cannot export %s: %s", name, exc)  # reported with the plan (the CLI prints it)
     plan.image_shapes = {camera: stored_shape(spec, size) for camera, size in recorded.items()}
     return plan
 
@@ -349,9 +349,22 @@ def write_export(
     return summary
 
 
+def open_checked(path: Path) -> EpisodeFile:
+    """Open a recorded episode for export. Raises :class:`ExportError` for a file that is not a vlacell episode
+    or has damaged records (recover it first: what is damaged must not silently go missing from a dataset),
+    :class:`~vlacell.mcap.reader.RecordingError` for one that is missing or not MCAP."""
+    episode = open_episode(path)
+    if episode.foreign:
+        topics = ", ".join(sorted(episode.topics())[:5]) or "no topics"
+        raise ExportError(f"not a vlacell episode (library {episode.scan.library!r}; {topics})")
+    if episode.damage:
+        raise ExportError(f"damaged ({episode.scan.reason}); recover it first: vlacell mcap recover {path}")
+    return episode
+
+
 def _file_opener(path: Path) -> Opener:
     def opener() -> EpisodeSource:
-        return open_episode(path)
+        return open_checked(path)
 
     return opener
 
@@ -409,9 +422,10 @@ def _spec(args: argparse.Namespace) -> DatasetSpec:
     )
 
 
-def _say(text: str) -> None:
-    sys.stdout.write(text + "\n")
-    sys.stdout.flush()
+def _say(text: str, *, err: bool = False) -> None:
+    stream = sys.stderr if err else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -427,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         spec = _spec(args)
         check_destination(args.to, args.overwrite)
     except (ValueError, OSError) as exc:
-        _say(f"error: {exc}")
+        _say(f"error: {exc}", err=True)
         return 2
     import lerobot.datasets.lerobot_dataset  # type: ignore[import-untyped]  # noqa: F401  # slow: before the bar
     from tqdm import tqdm  # type: ignore[import-untyped]
@@ -437,11 +451,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         sources, spec, include_failed=args.include_failed, cell=args.cell, default_task=args.default_task
     )
     if not plan.episodes:
+        left = [*plan.skipped, *plan.errors]
+        if len(left) == 1:
+            _say(f"error: no episode to export: {left[0][0]}: {left[0][1]}", err=True)
+            return 1
         for name, why in plan.skipped:
             _say(f"skipped {name}: {why}")
         for name, why in plan.errors:
-            _say(f"error {name}: {why}")
-        _say("error: no episode to export")
+            _say(f"error {name}: {why}", err=True)
+        _say("error: no episode to export", err=True)
         return 1
     try:
         with tqdm(total=plan.total_frames, unit="frame", desc="export") as bar:
@@ -455,10 +473,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 progress=bar.update,
             )
     except DestinationError as exc:
-        _say(f"error: {exc}")
+        _say(f"error: {exc}", err=True)
         return 2
     except ExportError as exc:
-        _say(f"error: {exc}")
+        _say(f"error: {exc}", err=True)
         return 1
     for line in summary.lines():
         _say(line)

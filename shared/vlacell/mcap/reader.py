@@ -1,17 +1,23 @@
-"""Reading episode files back: typed messages in log-time order, complete or crashed files alike.
+"""Reading MCAP files: every valid file the specification allows, damaged ones as far as they are sound.
 
-A complete file (footer and summary present, see :func:`is_complete`) is read with mcap's seeking reader
-through its chunk index. A file without a valid footer (the writer was killed, the disk filled up, the file was
-cut) is read by :func:`scan`: it walks the top-level records, keeps every complete chunk and stops at the
-first record that runs past the end of the file. The tail is found by size, not by catching what mcap's
-``StreamReader`` raises on a short read (that is ``EndOfFile`` or ``struct.error`` depending on where the cut
-falls, and a cut record is otherwise parsed from partial bytes). A complete chunk that fails to decompress or
-parse (torn write after a power cut) also ends the readable part; :attr:`EpisodeFile.truncated_reason` and a
-warning say so. Everything else (not an MCAP file, a damaged complete file) raises :class:`RecordingError`.
+One front-to-back walk (:func:`scan`) over the top-level records builds the file's index, with the official
+``mcap`` record parsers (chunks decompressed and CRC-checked by ``mcap.stream_reader.breakup_chunk``): the
+header, schemas and channels wherever they are declared (top level or inside chunks; a summary only repeats
+them), every chunk and unchunked message with its log-time range, attachments (CRC-checked), metadata records,
+and the data-section and summary CRCs. A file may have no summary, no index, no statistics; messages may be
+chunked or not; chunks compressed with zstd, lz4 or not at all. What does not check out is reported, never
+guessed:
 
-Images come back in their frames (:func:`vlacell.mcap.convert.reconstruct`), so a replayed message equals
-the published one. Nothing here keeps a file open between calls; an :class:`EpisodeFile` may be read from one
-thread at a time per iterator (each :meth:`EpisodeFile.iter_messages` opens its own handle).
+- a chunk (or attachment) whose CRC fails or that does not decompress is *damaged*: the damage is listed naming
+  it (ordinal and byte offset) and its messages are skipped; reading goes on with the next record;
+- a record that runs past the end of the file, or garbage where a record should be, ends the readable part (a
+  *cut* file, typically a crashed writer): :attr:`Scan.stop` says where;
+- a file that does not begin with the MCAP magic and a header record is not MCAP (:class:`RecordingError`).
+
+:class:`EpisodeFile` serves the messages in log-time order (file order among equal times), vlacell images put
+back into their frames (:func:`vlacell.mcap.convert.reconstruct`); a foreign file's messages come back raw with
+their channel's encoding. Nothing here keeps a file open between calls; each :meth:`EpisodeFile.iter_messages`
+opens its own handle (one thread per iterator).
 """
 
 from __future__ import annotations
@@ -31,8 +37,7 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, McapRecord, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
 
@@ -54,14 +59,27 @@ log = logging.getLogger(__name__)
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")
-_FOOTER: Final = struct.Struct("<BQQQI")  # opcode, length (20), summary start, summary offset start, crc
-#: what mcap raises while parsing a complete record that is damaged inside
-DAMAGE_ERRORS: Final = (McapError, ValueError, struct.error, zstandard.ZstdError, UnicodeDecodeError)
+#: what parsing a complete record that is damaged inside raises (mcap, decompression, struct layout)
+DAMAGE_ERRORS: Final = (
+    McapError,
+    ValueError,
+    struct.error,
+    zstandard.ZstdError,
+    UnicodeDecodeError,
+    RuntimeError,  # lz4.frame reports a corrupt frame as a RuntimeError
+    EOFError,
+    IndexError,
+    KeyError,
+)
+#: what vlacell's recorder writes into the header's library field (its files may be marked ``crashed``)
+VLACELL_LIBRARY_PREFIX: Final = "vlacell"
+#: the biggest record read into memory (a larger length is damage, not a reason to allocate)
+MAX_RECORD_BYTES: Final = 1 << 32
 
 
 class RecordingError(Exception):
-    """An episode file cannot be read: missing, not MCAP, damaged, or holding a message this process cannot
-    decode. The message names the file; ``path`` holds it."""
+    """A file cannot be read: missing, not MCAP, or holding a message this process cannot decode. The message
+    names the file; ``path`` holds it."""
 
     def __init__(self, path: Path, reason: str) -> None:
         super().__init__(f"{path}: {reason}")
@@ -70,14 +88,13 @@ class RecordingError(Exception):
 
 @dataclass(frozen=True)
 class Recorded:
-    """One recorded bus message, as it was received.
+    """One recorded message.
 
-    - ``key``: the Zenoh key it was published on;
-    - ``log_time_ns``: when the recorder received it (ns);
-    - ``publish_time_ns``: its ``header.stamp_ns`` (the receive time for raw messages);
-    - ``message``: the typed message, equal to what was published (None for a raw message);
-    - ``payload``: the bytes received, for a raw message (None for a typed one);
-    - ``encoding``: its Zenoh encoding.
+    - ``key``: the channel's topic (for vlacell: the Zenoh key it was published on);
+    - ``log_time_ns`` / ``publish_time_ns``: the record's times (ns);
+    - ``message``: the typed vlacell message, equal to what was published (None for a raw or foreign one);
+    - ``payload``: the bytes recorded, for a raw or foreign message (None for a typed one);
+    - ``encoding``: its Zenoh encoding (vlacell) or the channel's message encoding (foreign).
     """
 
     key: str
@@ -97,78 +114,126 @@ class Recorded:
 
 @dataclass(frozen=True)
 class ChunkRef:
-    """Where one complete chunk record lies (``offset`` of its opcode byte, ``length`` of its body)."""
+    """One sound chunk record: where it lies (``offset`` of its opcode byte, ``length`` of its body), its
+    log-time range and its ordinal among the file's chunks (0 first)."""
 
     offset: int
     length: int
     start_ns: int
     end_ns: int
+    ordinal: int = 0
+
+
+@dataclass(frozen=True)
+class MessageRef:
+    """One unchunked message record."""
+
+    offset: int
+    length: int
+    log_time_ns: int
+    channel_id: int
+
+
+@dataclass(frozen=True)
+class AttachmentInfo:
+    """One attachment record: what it is and whether its CRC holds (None: it carries none)."""
+
+    name: str
+    media_type: str
+    log_time_ns: int
+    size: int
+    offset: int
+    length: int
+    crc_ok: bool | None
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Something in the file that does not check out, at ``offset``: ``what`` names it."""
+
+    offset: int
+    what: str
 
 
 @dataclass
 class Scan:
-    """What :func:`scan` found in a file read front to back."""
+    """What :func:`scan` found, walking the file front to back."""
 
     path: Path
     size: int
-    complete: bool
-    reason: str
+    profile: str = ""
+    library: str = ""
+    #: the footer and the closing magic were reached: the file is whole
+    complete: bool = False
+    #: the footer points at a summary section
+    has_summary: bool = False
+    #: why the readable part ended before the footer ("" when it did not)
+    stop: str = ""
+    damage: list[Damage] = field(default_factory=list)
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
+    attachments: list[AttachmentInfo] = field(default_factory=list)
     chunks: list[ChunkRef] = field(default_factory=list)
+    messages: list[MessageRef] = field(default_factory=list)
     counts: dict[int, int] = field(default_factory=dict)
     start_ns: int | None = None
     end_ns: int | None = None
-    #: offset just past the last complete record read
+    #: offset just past the last sound record read
     valid_end: int = 0
+    chunk_count: int = 0
+
+    @property
+    def sound(self) -> bool:
+        """Whole and undamaged: nothing to recover."""
+        return self.complete and not self.damage
+
+    @property
+    def vlacell(self) -> bool:
+        """Written by vlacell's recorder (its header's library), so vlacell may mark it ``crashed``."""
+        return self.library.startswith(VLACELL_LIBRARY_PREFIX)
+
+    @property
+    def reason(self) -> str:
+        """One line on the file's state."""
+        if self.stop:
+            return self.stop
+        if self.damage:
+            return f"{len(self.damage)} damaged record(s); first: {self.damage[0].what}"
+        return "complete" if self.has_summary else "complete (no summary section)"
+
+    def _times(self, low: int, high: int) -> None:
+        self.start_ns = low if self.start_ns is None else min(self.start_ns, low)
+        self.end_ns = high if self.end_ns is None else max(self.end_ns, high)
 
 
-def is_complete(path: Path) -> bool:
-    """True if ``path`` is a finished MCAP file: magic at both ends, a footer pointing at a summary whose CRC
-    matches. False for anything else (unfinished, cut, not MCAP, missing)."""
-    try:
-        with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            footer_at = size - len(MAGIC) - _FOOTER.size
-            if footer_at < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
-                return False
-            f.seek(footer_at)
-            tail = f.read(_FOOTER.size + len(MAGIC))
-            opcode, length, summary_start, _, crc = _FOOTER.unpack(tail[: _FOOTER.size])
-            if tail[_FOOTER.size :] != MAGIC or opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
-                return False
-            if not len(MAGIC) <= summary_start < footer_at:
-                return False
-            if crc != 0:
-                f.seek(summary_start)
-                summary = f.read(footer_at - summary_start)
-                return bool(zlib.crc32(tail[: _FOOTER.size - 4], zlib.crc32(summary)) == crc)
-            return True
-    except OSError:
-        return False
-
-
-def _parse(record_type: type[McapRecord], body: bytes) -> McapRecord:
-    record: McapRecord = record_type.read(ReadDataStream(io.BytesIO(body)))  # type: ignore[attr-defined]
+def _parse[R: McapRecord](record_type: type[R], body: bytes) -> R:
+    """One record's body parsed with the official parser (a message's needs its length)."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if record_type is McapMessage:
+        message: R = McapMessage.read(stream, len(body))
+        return message
+    record: R = record_type.read(stream)  # type: ignore[attr-defined]
     return record
 
 
 def read_chunk(f: BinaryIO, ref: ChunkRef) -> list[McapRecord]:
-    """The records inside one chunk (schemas, channels, messages), CRC checked. Raises the ``DAMAGE_ERRORS`` errors."""
+    """The records inside one chunk (schemas, channels, messages), CRC checked. Raises ``DAMAGE_ERRORS``."""
     f.seek(ref.offset + _RECORD_HEAD.size)
-    chunk = _parse(Chunk, f.read(ref.length))
-    assert isinstance(chunk, Chunk)
-    return breakup_chunk(chunk, validate_crc=True)
+    return breakup_chunk(_parse(Chunk, f.read(ref.length)), validate_crc=True)
+
+
+def _opname(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.lower()
+    except ValueError:
+        return f"unknown ({opcode:#x})"
 
 
 def scan(path: Path) -> Scan:
-    """Walk ``path``'s records front to back, collecting channels, metadata and every complete chunk.
-
-    Stops at the footer or data end (``complete`` tells which), at the end of the file, at a record that runs
-    past it, or at a complete chunk that is damaged (``reason`` says which). Raises :class:`RecordingError` if
-    the file is missing, empty, not MCAP, or holds unchunked messages (this recorder never writes them).
-    """
+    """Walk ``path`` front to back (see the module docstring). Raises :class:`RecordingError` if it is missing,
+    unreadable, empty, or not MCAP."""
+    path = Path(path)
     try:
         f = open(path, "rb")  # noqa: SIM115 (closed below)
     except OSError as exc:
@@ -179,156 +244,266 @@ def scan(path: Path) -> Scan:
         if head != MAGIC:
             what = "empty file" if size == 0 else f"bad magic {head[:8]!r}"
             raise RecordingError(path, f"not an MCAP file ({what})")
-        result = Scan(path=path, size=size, complete=False, reason="", valid_end=len(MAGIC))
-        pos = len(MAGIC)
-        first = True
-        while True:
-            head = f.read(_RECORD_HEAD.size)
-            if not head:
-                result.reason = f"no footer: the file ends after a complete record at byte {pos}"
-                break
-            if len(head) < _RECORD_HEAD.size:
-                result.reason = f"cut inside a record header at byte {pos}"
-                break
-            opcode, length = _RECORD_HEAD.unpack(head)
-            if first and opcode != Opcode.HEADER:
-                raise RecordingError(path, f"not an MCAP file (first record has opcode {opcode:#x})")
-            first = False
-            if pos + _RECORD_HEAD.size + length > size:
-                result.reason = (
-                    f"cut inside a {_opname(opcode)} record at byte {pos} "
-                    f"({length} bytes long, {size - pos - _RECORD_HEAD.size} present)"
-                )
-                break
-            if opcode in (Opcode.FOOTER, Opcode.DATA_END):
-                result.complete = opcode == Opcode.FOOTER
-                result.reason = "complete" if result.complete else "the summary after the data end is cut"
-                result.valid_end = pos + _RECORD_HEAD.size + length
-                break
-            if opcode == Opcode.MESSAGE:
-                raise RecordingError(path, f"unchunked message at byte {pos}: not a vlacell recording")
-            try:
-                _scan_record(f, opcode, length, pos, result)
-            except DAMAGE_ERRORS as exc:
-                result.reason = f"damaged {_opname(opcode)} record at byte {pos}: {exc}"
-                log.warning("%s: %s; %d bytes after it ignored", path, result.reason, size - pos)
-                break
-            pos += _RECORD_HEAD.size + length
-            result.valid_end = pos
-            f.seek(pos)
+        result = Scan(path=path, size=size, valid_end=len(MAGIC))
+        _declared_in_summary(f, result)
+        f.seek(len(MAGIC))
+        _walk(f, result)
     return result
 
 
-def _scan_record(f: BinaryIO, opcode: int, length: int, pos: int, result: Scan) -> None:
-    """Add one complete record to ``result``; all or nothing (raises ``DAMAGE_ERRORS`` if it is damaged)."""
-    if opcode == Opcode.CHUNK:
-        records = read_chunk(f, ChunkRef(offset=pos, length=length, start_ns=0, end_ns=0))
-    elif opcode in (Opcode.METADATA, Opcode.SCHEMA, Opcode.CHANNEL):
-        kind = {Opcode.METADATA: Metadata, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}[Opcode(opcode)]
-        records = [_parse(kind, f.read(length))]
+_FOOTER_BYTES: Final = _RECORD_HEAD.size + 20  # opcode, length, summary start, summary offset start, CRC
+
+
+def _declared_in_summary(f: BinaryIO, result: Scan) -> None:
+    """Schemas and channels from a whole file's summary section, before the walk: a channel declared only in a
+    damaged chunk is then still known for the later chunks. Used only where the footer and magic are in place
+    and the summary's CRC holds; otherwise the walk alone decides (and reports what is wrong)."""
+    end = result.size - len(MAGIC) - _FOOTER_BYTES
+    if end <= len(MAGIC):
+        return
+    f.seek(end)
+    tail = f.read(_FOOTER_BYTES + len(MAGIC))
+    opcode, length = _RECORD_HEAD.unpack_from(tail)
+    if tail[-len(MAGIC) :] != MAGIC or opcode != Opcode.FOOTER or length != 20:
+        return
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", tail, _RECORD_HEAD.size)
+    if not len(MAGIC) < summary_start < end:
+        return
+    f.seek(summary_start)
+    summary = f.read(end - summary_start)
+    if summary_crc != 0 and zlib.crc32(tail[: -4 - len(MAGIC)], zlib.crc32(summary)) != summary_crc:
+        return
+    pos = 0
+    while pos + _RECORD_HEAD.size <= len(summary):
+        opcode, length = _RECORD_HEAD.unpack_from(summary, pos)
+        body = summary[pos + _RECORD_HEAD.size : pos + _RECORD_HEAD.size + length]
+        if len(body) < length:
+            return
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            try:
+                _declare(opcode, body, result)
+            except DAMAGE_ERRORS:
+                return  # the CRC held, so this is not damage the walk could name: leave it to the walk
+        pos += _RECORD_HEAD.size + length
+
+
+def _walk(f: BinaryIO, result: Scan) -> None:
+    size, pos = result.size, len(MAGIC)
+    data_crc = zlib.crc32(MAGIC)
+    in_summary = False
+    first = True
+    while True:
+        head = f.read(_RECORD_HEAD.size)
+        if not head:
+            result.stop = f"no footer: the file ends after a complete record at byte {pos}"
+            return
+        if len(head) < _RECORD_HEAD.size:
+            result.stop = f"cut inside a record header at byte {pos}"
+            return
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if first and opcode != Opcode.HEADER:
+            raise RecordingError(result.path, f"not an MCAP file (first record has opcode {opcode:#x})")
+        if pos + _RECORD_HEAD.size + length > size or length > MAX_RECORD_BYTES:
+            what = _opname(opcode)
+            result.stop = (f"cut inside a {what} record at byte {pos} ({length} bytes long, "
+                           f"{max(0, size - pos - _RECORD_HEAD.size)} present)")  # fmt: skip
+            return
+        body = f.read(length)
+        if opcode == Opcode.FOOTER:
+            _footer(f, body, pos, result)
+            return
+        if opcode == Opcode.DATA_END:
+            _data_end(body, data_crc, pos, result)
+            in_summary = True
+        elif not in_summary:
+            data_crc = zlib.crc32(body, zlib.crc32(head, data_crc))
+        try:
+            if first:
+                header = _parse(Header, body)
+                result.profile, result.library = header.profile, header.library
+            elif not in_summary:
+                _record(opcode, body, pos, length, result)
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):  # the summary repeats them: fill any gaps
+                _declare(opcode, body, result)
+        except DAMAGE_ERRORS as exc:
+            if opcode == Opcode.HEADER:
+                raise RecordingError(result.path, f"the header record is damaged: {exc}") from exc
+            result.damage.append(Damage(pos, f"damaged {_opname(opcode)} record at byte {pos}: {exc}"))
+        first = False
+        pos += _RECORD_HEAD.size + length
+        result.valid_end = pos
+
+
+def _declare(opcode: int, body: bytes, result: Scan) -> None:
+    if opcode == Opcode.SCHEMA:
+        schema = _parse(Schema, body)
+        result.schemas.setdefault(schema.id, schema)
     else:
-        return  # indexes, attachments, unknown records: not needed
-    staged = Scan(result.path, result.size, False, "", dict(result.schemas), dict(result.channels))
-    staged.counts = dict(result.counts)
-    times: list[int] = []
-    for record in records:
-        _collect(record, staged, times)
-    result.schemas, result.channels, result.counts = staged.schemas, staged.channels, staged.counts
-    result.metadata.extend(staged.metadata)
-    if times:
-        low, high = min(times), max(times)
-        result.chunks.append(ChunkRef(pos, length, low, high))
-        result.start_ns = low if result.start_ns is None else min(result.start_ns, low)
-        result.end_ns = high if result.end_ns is None else max(result.end_ns, high)
+        channel = _parse(Channel, body)
+        result.channels.setdefault(channel.id, channel)
 
 
-def _collect(record: McapRecord, result: Scan, times: list[int]) -> None:
-    if isinstance(record, Schema):
-        result.schemas[record.id] = record
-    elif isinstance(record, Channel):
-        if record.schema_id != 0 and record.schema_id not in result.schemas:
-            raise McapError(f"channel {record.topic!r} refers to unknown schema {record.schema_id}")
-        result.channels[record.id] = record
-    elif isinstance(record, McapMessage):
-        if record.channel_id not in result.channels:
-            raise McapError(f"message on unknown channel {record.channel_id}")
-        result.counts[record.channel_id] = result.counts.get(record.channel_id, 0) + 1
-        times.append(record.log_time)
-    elif isinstance(record, Metadata):
-        result.metadata.append(record)
+def _record(opcode: int, body: bytes, pos: int, length: int, result: Scan) -> None:
+    """One data-section record into ``result`` (all or nothing: raises ``DAMAGE_ERRORS`` if damaged)."""
+    if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+        _declare(opcode, body, result)
+    elif opcode == Opcode.METADATA:
+        result.metadata.append(_parse(Metadata, body))
+    elif opcode == Opcode.MESSAGE:
+        message = _parse(McapMessage, body)
+        if message.channel_id not in result.channels:
+            result.damage.append(Damage(pos, f"message at byte {pos}: on channel {message.channel_id}, which no "
+                                             "readable record declares; left out"))  # fmt: skip
+            return
+        result.messages.append(MessageRef(pos, length, message.log_time, message.channel_id))
+        result.counts[message.channel_id] = result.counts.get(message.channel_id, 0) + 1
+        result._times(message.log_time, message.log_time)
+    elif opcode == Opcode.CHUNK:
+        ordinal = result.chunk_count
+        result.chunk_count += 1
+        try:
+            records = breakup_chunk(_parse(Chunk, body), validate_crc=True)
+        except DAMAGE_ERRORS as exc:
+            result.damage.append(Damage(pos, f"chunk {ordinal} at byte {pos}: {exc}"))
+            return
+        counts: dict[int, int] = {}
+        undeclared: dict[int, int] = {}
+        times: list[int] = []
+        for record in records:
+            if isinstance(record, Schema):
+                result.schemas.setdefault(record.id, record)
+            elif isinstance(record, Channel):
+                result.channels.setdefault(record.id, record)
+            elif isinstance(record, McapMessage):
+                if record.channel_id not in result.channels:
+                    undeclared[record.channel_id] = undeclared.get(record.channel_id, 0) + 1
+                    continue
+                counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                times.append(record.log_time)
+        if undeclared:
+            lost = ", ".join(f"{n} on channel {cid}" for cid, n in sorted(undeclared.items()))
+            result.damage.append(Damage(pos, f"chunk {ordinal} at byte {pos}: messages on channels no readable "
+                                             f"record declares, left out ({lost})"))  # fmt: skip
+        for cid, count in counts.items():
+            result.counts[cid] = result.counts.get(cid, 0) + count
+        if times:
+            result.chunks.append(ChunkRef(pos, length, min(times), max(times), ordinal))
+            result._times(min(times), max(times))
+    elif opcode == Opcode.ATTACHMENT:
+        _attachment(body, pos, length, result)
+    # message indexes, chunk indexes, statistics, unknown records: not needed to read the file
 
 
-def _opname(opcode: int) -> str:
+def _attachment(body: bytes, pos: int, length: int, result: Scan) -> None:
+    attachment = _parse(Attachment, body)
+    stored = struct.unpack_from("<I", body, len(body) - 4)[0]
+    crc_ok: bool | None = None
+    if stored != 0:
+        crc_ok = zlib.crc32(body[:-4]) == stored
+        if not crc_ok:
+            result.damage.append(Damage(pos, f"attachment {attachment.name!r} at byte {pos}: CRC mismatch"))
+    result.attachments.append(AttachmentInfo(attachment.name, attachment.media_type, attachment.log_time,
+                                             len(attachment.data), pos, length, crc_ok))  # fmt: skip
+
+
+def _data_end(body: bytes, data_crc: int, pos: int, result: Scan) -> None:
     try:
-        return Opcode(opcode).name.lower()
-    except ValueError:
-        return f"unknown ({opcode:#x})"
+        stored = _parse(DataEnd, body).data_section_crc
+    except DAMAGE_ERRORS as exc:
+        result.damage.append(Damage(pos, f"damaged data end record at byte {pos}: {exc}"))
+        return
+    if stored != 0 and stored != data_crc:
+        result.damage.append(Damage(pos, f"the data section's CRC does not match (data end at byte {pos})"))
+
+
+def _footer(f: BinaryIO, body: bytes, pos: int, result: Scan) -> None:
+    trailer = f.read(len(MAGIC))
+    if trailer != MAGIC:
+        result.stop = f"no closing magic after the footer at byte {pos}"
+        return
+    try:
+        footer = _parse(Footer, body)
+    except DAMAGE_ERRORS as exc:
+        result.stop = f"damaged footer at byte {pos}: {exc}"
+        return
+    result.complete = True
+    result.valid_end = pos + _RECORD_HEAD.size + len(body) + len(MAGIC)
+    result.has_summary = footer.summary_start != 0
+    if footer.summary_crc != 0 and footer.summary_start != 0:
+        if not len(MAGIC) <= footer.summary_start <= pos:
+            result.damage.append(
+                Damage(pos, f"the footer points at a summary outside the file ({footer.summary_start})")
+            )
+            return
+        f.seek(footer.summary_start)
+        covered = f.read(pos - footer.summary_start) + _RECORD_HEAD.pack(Opcode.FOOTER, len(body)) + body[:-4]
+        if zlib.crc32(covered) != footer.summary_crc:
+            result.damage.append(Damage(footer.summary_start, "the summary section's CRC does not match"))
+
+
+def is_complete(path: Path) -> bool:
+    """True if ``path`` is a whole and sound MCAP file (a footer, every CRC holding). False for anything else
+    (unfinished, cut, damaged, not MCAP, missing)."""
+    try:
+        return scan(path).sound
+    except RecordingError:
+        return False
 
 
 def is_replayed_channel(channel: Channel) -> bool:
-    """True for the channels replay and export read: typed (primary) and raw ones (and foreign ones)."""
+    """True for the channels replay and export read: typed (primary), raw and foreign ones (not images)."""
     return channel.metadata.get(ROLE, ROLE_RAW) in (ROLE_PRIMARY, ROLE_RAW)
 
 
+@dataclass(frozen=True)
+class ChannelInfo:
+    """What ``vlacell mcap info`` shows of one channel."""
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    count: int
+    role: str
+
+
 class EpisodeFile:
-    """One episode file, opened for reading. Raises :class:`RecordingError` for a file that is missing, not
-    MCAP, or damaged beyond its tail.
+    """One MCAP file, indexed for reading (see the module docstring). Raises :class:`RecordingError` for a file
+    that is missing, unreadable or not MCAP.
 
     - ``metadata``: metadata records by name (the last one wins if a name repeats);
-    - ``truncated``: True when the file had no valid footer and was read by :func:`scan` (a crash);
-      ``truncated_reason`` then says where it ends.
+    - ``truncated``: the file has no footer (cut: a crash); ``truncated_reason`` says where it ends;
+    - ``damage``: the records that did not check out (their messages are skipped);
+    - ``foreign``: not written by vlacell (its channels carry no vlacell roles).
     """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.truncated_reason: str | None = None
-        if is_complete(self.path):
-            self._open_complete()
-        else:
-            self._scan: Scan | None = scan(self.path)
-            self.truncated_reason = self._scan.reason
-            self._adopt(self._scan.channels, self._scan.schemas, self._scan.metadata, self._scan.counts)
-            self._start = self._scan.start_ns or 0
-            self._end = self._scan.end_ns or 0
-        self.truncated = self._scan is not None
+        self.scan = scan(self.path)
+        s = self.scan
+        self.truncated = not s.complete
+        self.truncated_reason: str | None = s.stop if self.truncated else None
+        self.damage = list(s.damage)
+        self._channels = dict(s.channels)
+        self._schemas = dict(s.schemas)
+        self._counts = dict(s.counts)
+        self.metadata: dict[str, dict[str, str]] = {m.name: dict(m.metadata) for m in s.metadata}
+        self._start = s.start_ns or 0
+        self._end = s.end_ns or 0
 
-    def _open_complete(self) -> None:
-        self._scan = None
-        try:
-            with open(self.path, "rb") as f:
-                reader = make_reader(f)
-                summary = reader.get_summary()
-                metadata = list(reader.iter_metadata())
-        except (OSError, *DAMAGE_ERRORS) as exc:
-            raise RecordingError(self.path, f"cannot read the summary: {exc}") from exc
-        if summary is None or summary.statistics is None:
-            raise RecordingError(self.path, "the summary has no statistics: not a vlacell recording")
-        stats = summary.statistics
-        self._adopt(summary.channels, summary.schemas, metadata, dict(stats.channel_message_counts))
-        self._start, self._end = (stats.message_start_time, stats.message_end_time)
-        if stats.message_count == 0:
-            self._start = self._end = 0
-
-    def _adopt(
-        self,
-        channels: dict[int, Channel],
-        schemas: dict[int, Schema],
-        metadata: list[Metadata],
-        counts: dict[int, int],
-    ) -> None:
-        self._channels = dict(channels)
-        self._schemas = dict(schemas)
-        self._counts = counts
-        self.metadata: dict[str, dict[str, str]] = {m.name: dict(m.metadata) for m in metadata}
+    @property
+    def foreign(self) -> bool:
+        """Whether the file was written by another program than vlacell's recorder."""
+        return not self.scan.vlacell and not any(ROLE in c.metadata for c in self._channels.values())
 
     @property
     def start_ns(self) -> int:
-        """Log time of the first message (ns; 0 for an empty file)."""
+        """Log time of the first message (ns; 0 for a file without messages)."""
         return self._start
 
     @property
     def end_ns(self) -> int:
-        """Log time of the last message (ns; 0 for an empty file)."""
+        """Log time of the last message (ns; 0 for a file without messages)."""
         return self._end
 
     @property
@@ -337,11 +512,21 @@ class EpisodeFile:
         return self._end - self._start
 
     def topics(self) -> dict[str, int]:
-        """Message count per recorded Zenoh key (typed and raw messages; images and views are not counted)."""
+        """Message count per topic (typed, raw and foreign messages; vlacell's images and views not counted)."""
         out: dict[str, int] = {}
         for cid, channel in self._channels.items():
             if is_replayed_channel(channel):
                 out[channel.topic] = out.get(channel.topic, 0) + self._counts.get(cid, 0)
+        return out
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every channel with its encodings, schema and message count (``vlacell mcap info``)."""
+        out = []
+        for cid, channel in sorted(self._channels.items()):
+            schema = self._schemas.get(channel.schema_id)
+            out.append(ChannelInfo(channel.topic, channel.message_encoding, schema.name if schema else "",
+                                   schema.encoding if schema else "", self._counts.get(cid, 0),
+                                   channel.metadata.get(ROLE, "")))  # fmt: skip
         return out
 
     def key_schemas(self) -> dict[str, str]:
@@ -360,9 +545,9 @@ class EpisodeFile:
     ) -> Iterator[Recorded]:
         """The recorded messages in log-time order (file order among equal times), images put back.
 
-        ``keys`` keeps only those Zenoh keys; ``start_ns <= log_time_ns <= end_ns`` where given. Raises
-        :class:`RecordingError` if a message cannot be reconstructed (unknown schema version, missing image,
-        damaged chunk), ``ValueError`` if ``start_ns > end_ns``.
+        ``keys`` keeps only those topics; ``start_ns <= log_time_ns <= end_ns`` where given. Raises
+        :class:`RecordingError` if a vlacell message cannot be reconstructed (unknown schema version, missing
+        image) or the file changed since it was indexed, ``ValueError`` if ``start_ns > end_ns``.
         """
         if start_ns is not None and end_ns is not None and start_ns > end_ns:
             raise ValueError(f"start_ns {start_ns} is after end_ns {end_ns}")
@@ -378,39 +563,25 @@ class EpisodeFile:
         }
         if not wanted:
             return
-        ids = wanted | images
-        if self._scan is None:
-            stream = self._iter_complete(ids, start_ns, end_ns)
-        else:
-            stream = self._iter_scanned(self._scan, ids, start_ns, end_ns)
-        yield from self._assemble(stream, wanted)
+        yield from self._assemble(self._merged(wanted | images, start_ns, end_ns), wanted)
 
-    def _iter_complete(
+    def _merged(
         self, ids: set[int], start_ns: int | None, end_ns: int | None
-    ) -> Iterator[tuple[Channel, McapMessage]]:
-        topics = sorted({self._channels[cid].topic for cid in ids})
-        try:
-            with open(self.path, "rb") as f:
-                reader = make_reader(f)
-                for _, channel, message in reader.iter_messages(
-                    topics=topics, starting_at=start_ns, ending_at=end_ns, log_time_order=True
-                ):
-                    if channel.id in ids:
-                        yield channel, message
-        except (OSError, *DAMAGE_ERRORS) as exc:
-            raise RecordingError(self.path, f"cannot read messages: {exc}") from exc
-
-    def _iter_scanned(
-        self, result: Scan, ids: set[int], start_ns: int | None, end_ns: int | None
     ) -> Iterator[tuple[Channel, McapMessage]]:
         low = start_ns if start_ns is not None else 0
         high = end_ns if end_ns is not None else 2**64
-        # a merge like mcap's seeking reader: chunks enter the heap at their first log time, their messages
-        # when the chunk is reached; (time, chunk offset, index in chunk) orders it, -1 puts a chunk first
-        heap: list[tuple[int, int, int, ChunkRef | McapMessage]] = [
+        s = self.scan
+        # a merge like mcap's seeking reader: a chunk enters the heap at its first log time, its messages when
+        # it is reached; (time, record offset, index in chunk) orders it, -1 puts a chunk first
+        heap: list[tuple[int, int, int, ChunkRef | MessageRef | McapMessage]] = [
             (ref.start_ns, ref.offset, -1, ref)
-            for ref in result.chunks
+            for ref in s.chunks
             if ref.end_ns >= low and ref.start_ns <= high
+        ]
+        heap += [
+            (ref.log_time_ns, ref.offset, 0, ref)
+            for ref in s.messages
+            if ref.channel_id in ids and low <= ref.log_time_ns <= high
         ]
         heapq.heapify(heap)
         try:
@@ -425,10 +596,13 @@ class EpisodeFile:
                                 and low <= record.log_time <= high
                             ):
                                 heapq.heappush(heap, (record.log_time, offset, index, record))
+                    elif isinstance(item, MessageRef):
+                        f.seek(item.offset + _RECORD_HEAD.size)
+                        yield self._channels[item.channel_id], _parse(McapMessage, f.read(item.length))
                     else:
-                        yield result.channels[item.channel_id], item
+                        yield self._channels[item.channel_id], item
         except (OSError, *DAMAGE_ERRORS) as exc:
-            raise RecordingError(self.path, f"cannot read messages: {exc}") from exc
+            raise RecordingError(self.path, f"cannot read messages (did the file change?): {exc}") from exc
 
     def _assemble(
         self, stream: Iterator[tuple[Channel, McapMessage]], wanted: set[int]
@@ -455,7 +629,7 @@ class EpisodeFile:
             else:
                 encoding = channel.metadata.get(META_ENCODING, channel.message_encoding)
                 yield Recorded(
-                    channel.topic, message.log_time, message.publish_time, None, message.data, encoding
+                    channel.topic, message.log_time, message.publish_time, None, bytes(message.data), encoding
                 )
 
     def _typed(self, channel: Channel, message: McapMessage, image: ImageLookup) -> Recorded:
@@ -463,7 +637,7 @@ class EpisodeFile:
         version = channel.metadata.get(META_VERSION, "")
         try:
             typed = reconstruct(schema, int(version), message.data, image)
-        except (SchemaError, DecodeError, ValueError) as exc:
+        except (SchemaError, DecodeError, ValueError, KeyError) as exc:
             raise RecordingError(
                 self.path,
                 f"cannot reconstruct the {schema} v{version} on {channel.topic} "
@@ -475,5 +649,5 @@ class EpisodeFile:
 
 
 def open_episode(path: Path) -> EpisodeFile:
-    """Open an episode file for reading (see :class:`EpisodeFile`)."""
+    """Open an MCAP file for reading (see :class:`EpisodeFile`)."""
     return EpisodeFile(path)

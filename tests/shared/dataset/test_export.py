@@ -611,7 +611,7 @@ def test_cli_exports_real_files(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert ds.meta.tasks.index.tolist() == [TASK]
 
     assert main([files[0], "--to", str(out), "--no-video"]) == 2  # not empty
-    assert "exists and is not empty" in capsys.readouterr().out
+    assert "exists and is not empty" in capsys.readouterr().err
     status = main(
         [files[0], "--to", str(out), "--no-video", "--overwrite", "--include-failed", "--fps", "15"]
     )
@@ -621,5 +621,7 @@ def test_cli_exports_real_files(tmp_path: Path, capsys: pytest.CaptureFixture[st
         ds.meta.total_episodes == 1 and ds.meta.fps == 15 and len(ds) == 4
     )  # 7 frames at 30 fps, 4 ticks at 15
     assert main([files[2], "--to", str(tmp_path / "none")]) == 1  # only a failed episode: nothing to export
-    assert "no episode to export" in capsys.readouterr().out
+    said = capsys.readouterr()
+    errors = [line for line in said.err.splitlines() if line.startswith("error")]
+    assert errors == [f"error: no episode to export: {files[2]}: outcome failure"], said
     assert main([files[0], "--to", str(tmp_path / "x"), "--camera", "top"]) == 2

@@ -197,7 +197,7 @@ def test_a_cut_file_reads_every_complete_chunk(
         assert kept == 0 and episode.metadata == {}
 
 
-def test_a_damaged_last_chunk_ends_the_readable_part(
+def test_a_damaged_last_chunk_is_named_and_the_chunks_before_it_are_read(
     tmp_path: Path, finished: tuple[Path, list[tuple[str, int, bytes, str]]]
 ) -> None:
     path, want = finished
@@ -207,7 +207,8 @@ def test_a_damaged_last_chunk_ends_the_readable_part(
     copy = tmp_path / "torn.mcap"
     copy.write_bytes(bytes(data))
     episode = open_episode(copy)
-    assert episode.truncated and "damaged chunk record" in (episode.truncated_reason or "")
+    assert episode.truncated and "no footer" in (episode.truncated_reason or "")
+    assert [d.what.split(":")[0] for d in episode.damage] == [f"chunk 2 at byte {ends[2][0]}"]
     assert seen(list(episode.iter_messages())) == want[: ends[0][2] + ends[1][2]]
 
 

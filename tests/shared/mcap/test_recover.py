@@ -10,9 +10,9 @@ import pytest
 
 from tests.harness.paths import REPO
 from tests.harness.samples import T0, mixed_messages, write_episode
-from tests.shared.mcap.test_reader import CUTS, WRITE_AND_DIE, cut_points, seen
+from tests.shared.mcap.test_reader import CUTS, WRITE_AND_DIE, chunk_ends, cut_points, seen
 from vlacell.mcap.reader import RecordingError, open_episode
-from vlacell.mcap.recover import NOTHING_TO_RECOVER, corrupt_name, is_complete, recover
+from vlacell.mcap.recover import NOTHING_TO_RECOVER, corrupt_name, is_complete, recover, recovered_name
 
 
 @pytest.fixture(scope="module")
@@ -44,11 +44,13 @@ def test_a_cut_file_becomes_complete_with_every_kept_message(
     truncated = open_episode(path)
     want = seen(list(truncated.iter_messages()))
     report = recover(path)
-    assert report.recovered and report.dst == path and report.kept is None
+    out = recovered_name(path)
+    assert report.recovered and report.dst == out and report.kept is None
+    assert path.read_bytes() == original, "the original is left as it was"
     assert report.messages == len(want) and report.original_size == len(original)
     assert report.last_log_time_ns == (max(t for _, t, _, _ in want) if want else None)
-    assert is_complete(path)
-    episode = open_episode(path)
+    assert is_complete(out)
+    episode = open_episode(out)
     assert not episode.truncated
     assert seen(list(episode.iter_messages())) == want
     assert episode.topics() == truncated.topics()
@@ -60,22 +62,28 @@ def test_a_cut_file_becomes_complete_with_every_kept_message(
         assert "vlacell.episode" not in episode.metadata
     else:
         assert episode.metadata["vlacell.episode"]["id"] == "ep-0001"
+    if where == "in-header":  # no header: nothing says vlacell wrote it, so it is not labelled
+        assert "vlacell.outcome" not in episode.metadata
+        return
     outcome = episode.metadata["vlacell.outcome"]
     if where in ("in-summary", "in-footer"):
         assert outcome["outcome"] == "success"  # the episode had stopped; only the summary was lost
     else:
         assert outcome["outcome"] == "crashed" and "recovered" in outcome["notes"]
     assert not list(tmp_path.glob(".*recovering*"))
-    assert recover(path).reason == NOTHING_TO_RECOVER
+    assert recover(out).reason == NOTHING_TO_RECOVER
+    with pytest.raises(FileExistsError):
+        recover(path)
+    assert recover(path, overwrite=True).dst == out
 
 
 def test_the_original_can_be_kept_or_left_in_place(tmp_path: Path, finished: Path) -> None:
     original = finished.read_bytes()[: cut_points(finished)["mid-file"]]
     path = tmp_path / "ep.mcap"
     path.write_bytes(original)
-    report = recover(path, keep_original=True)
+    report = recover(path, in_place=True, keep_original=True)
     assert report.kept == tmp_path / "ep.mcap.corrupt" and report.kept.read_bytes() == original
-    assert is_complete(path)
+    assert is_complete(path) and report.dst == path
 
     other = tmp_path / "other.mcap"
     other.write_bytes(original)
@@ -100,9 +108,36 @@ def test_garbage_is_a_recording_error(tmp_path: Path, content: bytes) -> None:
 def test_a_killed_writer_s_file_recovers(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
     subprocess.run([sys.executable, "-c", WRITE_AND_DIE, str(path)], cwd=REPO, check=True, timeout=60)
-    report = recover(path)
+    report = recover(path, in_place=True)
     assert report.recovered and report.messages == 7 and report.last_log_time_ns == T0 + 6
     episode = open_episode(path)
     assert [r.log_time_ns for r in episode.iter_messages()] == [T0 + i for i in range(7)]
     assert episode.metadata["vlacell.outcome"]["outcome"] == "crashed"
     assert episode.metadata["vlacell.outcome"]["stopped_ns"] == str(T0 + 6)
+
+
+def test_a_real_episode_with_a_damaged_chunk_keeps_everything_else(tmp_path: Path, finished: Path) -> None:
+    """One flipped byte in the middle of a recorded episode's third chunk: the recovered copy has every message
+    before the damage and after it, exactly as recorded; only that chunk's are gone, and the report says so."""
+    ends = chunk_ends(finished)
+    assert len(ends) >= 5, "the sample has chunks on both sides of the damage"
+    want = seen(list(open_episode(finished).iter_messages()))
+    data = bytearray(finished.read_bytes())
+    start, end, lost = ends[2]
+    data[(start + end) // 2] ^= 0xFF
+    path = tmp_path / "ep.mcap"
+    path.write_bytes(bytes(data))
+    damaged = open_episode(path)
+    assert not damaged.truncated and [d.what.split(":")[0] for d in damaged.damage] == [
+        f"chunk 2 at byte {start}"
+    ]
+    before = sum(n for _, _, n in ends[:2])
+    report = recover(path, in_place=True, keep_original=True)
+    assert report.recovered and report.dropped == 1 and report.messages == len(want) - lost
+    episode = open_episode(path)
+    assert episode.scan.sound
+    got = seen(list(episode.iter_messages()))
+    assert got[:before] == want[:before], "everything up to the damage survives"
+    assert got[before:] == want[before + lost :], "and everything after it"
+    assert episode.metadata["vlacell.outcome"]["outcome"] == "success", "a finished episode stays as it ended"
+    assert "chunk 2" in episode.metadata["vlacell.recovery"]["dropped"]

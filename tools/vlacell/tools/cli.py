@@ -61,7 +61,7 @@ COMMANDS: dict[str, Command] = {
     "episode": Command(
         "vlacell.tools.episode:episode_main", "start, stop and list episodes (recorder HTTP API)"
     ),
-    "mcap": Command("vlacell.tools.episode:mcap_main", "inspect or recover MCAP recordings (info, recover)"),
+    "mcap": Command("vlacell.tools.mcap_cmd:main", "inspect or recover MCAP files (info, recover)"),
     "replay": Command(
         "vlacell.tools.replay_cmd:main",
         "republish an MCAP recording onto the bus (timing, rate, loop, evaluation)",

@@ -1,4 +1,4 @@
-"""``vlacell episode start|stop|list|show`` (the recorder's HTTP API) and ``vlacell mcap info|recover`` (files).
+"""``vlacell episode start|stop|list|show``: the recorder's HTTP API (files: :mod:`vlacell.tools.mcap_cmd`).
 
 Tools, not services: they print their results. Exit status 0 on success, 1 when the recorder answers with an
 error (its reason is printed), 2 for a usage error or an unreachable recorder.
@@ -118,41 +118,3 @@ def episode_main(argv: Sequence[str] | None = None) -> int:
         say(f"cannot reach the recorder at {base}: {exc}", err=True)
         return 2
     return 0
-
-
-def mcap_main(argv: Sequence[str] | None = None) -> int:
-    """``vlacell mcap info FILE`` / ``vlacell mcap recover FILE [--out F] [--keep-original]``."""
-    from vlacell.mcap.reader import RecordingError, open_episode
-    from vlacell.mcap.recover import recover
-
-    parser = argparse.ArgumentParser(prog="vlacell mcap", description="inspect or recover recordings")
-    sub = parser.add_subparsers(dest="action", required=True)
-    info = sub.add_parser("info", help="metadata, duration and messages per topic")
-    info.add_argument("file", type=Path)
-    rec = sub.add_parser(
-        "recover", help="rewrite an unfinished (crashed) or cut recording as a complete file"
-    )
-    rec.add_argument("file", type=Path)
-    rec.add_argument("--out", type=Path, help="default: replace the file in place")
-    rec.add_argument("--keep-original", action="store_true", help="keep the original as <name>.corrupt")
-    args = parser.parse_args(argv)
-    try:
-        if args.action == "recover":
-            report = recover(args.file, args.out, keep_original=args.keep_original)
-            if not report.recovered:
-                say(f"{args.file}: {report.reason}")
-            else:
-                say(f"{args.file} -> {report.dst}: kept {report.messages} messages in {report.chunks} chunks "
-                      f"({report.reason})" + (f"; original kept as {report.kept}" if report.kept else ""))  # fmt: skip
-            return 0
-        episode = open_episode(args.file)
-        state = f"unfinished ({episode.truncated_reason})" if episode.truncated else "complete"
-        say(f"{args.file}: {state}, {episode.duration_ns / 1e9:.2f} s")
-        for name, data in episode.metadata.items():
-            say(f"  {name}: " + ", ".join(f"{k}={v[:80]}" for k, v in data.items() if k != "settings"))
-        for key, count in sorted(episode.topics().items()):
-            say(f"  {count:>8}  {key}")
-        return 0
-    except RecordingError as exc:
-        say(f"error: {exc}", err=True)
-        return 1

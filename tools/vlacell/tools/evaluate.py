@@ -22,9 +22,9 @@ import asyncio
 import bisect
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -40,33 +40,60 @@ from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
 from vlacell.contracts.topics import EPISODE_EVENTS, POLICY_ACTIONS, ROBOT_CHUNK_REQUEST, TOPICS
 from vlacell.core.bus import Bus
 from vlacell.dataset.features import gripper_closed, label_action
-from vlacell.mcap.reader import EpisodeFile
+from vlacell.mcap.reader import EpisodeFile, RecordingError
 from vlacell.tools.cli import say
-from vlacell.tools.replay import ReplaySettings, declare_publishers, retarget
+from vlacell.tools.replay import (
+    InvalidPayload,
+    PayloadCheck,
+    ReplaySettings,
+    declare_publishers,
+    vlacell_routes,
+)
 
 #: what a live cell's robot, policy and recorder would publish themselves: not replayed in evaluation
 _SKIPPED = ("episode.events", "robot.chunk_request", "policy.actions", "policy.observations", "robot.twist",
             "robot.pose", "robot.joint", "robot.gripper")  # fmt: skip
 
 
-def recorded_cell(episode: EpisodeFile) -> str:
-    """The cell the recording was made in (metadata, else the first key)."""
-    cell = episode.metadata.get("vlacell.episode", {}).get("cell")
-    if cell:
-        return cell
-    for key in episode.topics():
-        return key.split("/")[1]
-    raise ValueError("the recording has no messages")
+#: what the evaluation reads from a recording: the robot's states (the actions to compare with) and frame sets
+NEEDED: Final = ("robot.state", "camera.frames")
+
+
+class EvaluationError(Exception):
+    """A recording cannot be evaluated (what it lacks is the message)."""
+
+
+def source_topics(routes: Mapping[str, str], cell: str) -> dict[str, str]:
+    """{topic name of :data:`NEEDED`: the recorded topic routed onto it in ``cell``} for those present."""
+    inverse = {key: topic for topic, key in routes.items()}
+    return {name: inverse[TOPICS[name].key(cell)] for name in NEEDED if TOPICS[name].key(cell) in inverse}
+
+
+def check_evaluable(episode: EpisodeFile, routes: Mapping[str, str], cell: str) -> None:
+    """Raise :class:`EvaluationError` naming what ``episode`` lacks for an evaluation: a topic of
+    :data:`NEEDED` (or its messages), or a complete frame set."""
+    found = source_topics(routes, cell)
+    counts = episode.topics()
+    missing = [
+        f"{name} ({TOPICS[name].key(cell)})" for name in NEEDED if not counts.get(found.get(name, ""), 0)
+    ]
+    if missing:
+        have = ", ".join(sorted(t for t, n in counts.items() if n)) or "none"
+        raise EvaluationError(
+            f"--evaluate needs messages on {' and '.join(missing)}; the file has: {have[:300]}"
+        )
 
 
 def action_timeline(
-    episode: EpisodeFile, cell: str, mapping: ActionMapping
+    episode: EpisodeFile, state_topic: str, mapping: ActionMapping
 ) -> tuple[list[int], np.ndarray[Any, Any]]:
-    """Stamps (ns, increasing) and the labelled action (float32 (N, 7)) of every recorded robot state."""
+    """Stamps (ns, increasing) and the labelled action (float32 (N, 7)) of every robot state recorded on
+    ``state_topic``. Raises :class:`EvaluationError` if there is none,
+    :class:`~vlacell.mcap.reader.RecordingError` for an unreadable file."""
     stamps: list[int] = []
     actions: list[np.ndarray[Any, Any]] = []
     closed = False
-    for record in episode.iter_messages(keys=[TOPICS["robot.state"].key(cell)]):
+    for record in episode.iter_messages(keys=[state_topic]):
         state = record.message
         if not isinstance(state, RobotState):
             continue
@@ -78,7 +105,7 @@ def action_timeline(
         stamps.append(state.header.stamp_ns)
         actions.append(action)
     if not stamps:
-        raise ValueError("the recording has no robot.state messages to compare with")
+        raise EvaluationError(f"no robot state on {state_topic} to compare with")
     return stamps, np.stack(actions)
 
 
@@ -131,24 +158,45 @@ async def _wait(condition: Callable[[], bool], timeout_s: float, failure: str) -
         await asyncio.sleep(0.002)
 
 
-async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: argparse.Namespace) -> int:
-    """See the module docstring. Returns 0 when at least one chunk was compared, else 1."""
-    source_cell = recorded_cell(episode)
+async def run_evaluation(
+    episode: EpisodeFile,
+    routes: Mapping[str, str] | None,
+    settings: ReplaySettings,
+    args: argparse.Namespace,
+    problems: Sequence[str] = (),
+) -> int:
+    """See the module docstring. ``routes`` (default :func:`~vlacell.tools.replay.vlacell_routes`) says where
+    each recorded topic goes; ``problems`` are what is wrong with the file (cut, damaged), reported at the end.
+    Returns 0 when at least one chunk was compared and nothing went wrong, else 1 (an ``error:`` line says
+    why)."""
+    routes = dict(routes) if routes is not None else vlacell_routes(episode, settings.cell)
+    problems = list(problems)
     mapping = ActionMapping(linear_scale_mps=args.linear_scale_mps or 0.05,
                             angular_scale_radps=args.angular_scale_radps)  # fmt: skip
-    stamps, actions = action_timeline(episode, source_cell, mapping)
+    try:
+        check_evaluable(episode, routes, settings.cell)
+        stamps, actions = action_timeline(
+            episode, source_topics(routes, settings.cell)["robot.state"], mapping
+        )
+    except (EvaluationError, RecordingError) as exc:
+        say(f"error: {args.file}: {exc}", err=True)
+        return 1
     task = episode.metadata.get("vlacell.episode", {}).get("task", "")
     skipped = {TOPICS[name].key(settings.cell) for name in _SKIPPED if not TOPICS[name].placeholders}
     frames_key = TOPICS["camera.frames"].key(settings.cell)
     bus = Bus(settings.bus, cell=settings.cell, service="evaluator")
     await bus.open()
     queries: list[dict[str, Any]] = []
-    timeouts = 0
+    timeouts = refused = 0
+    first_refusal = ""
     try:
-        await bus.wait_for_service("policy", timeout_s=30)
+        try:
+            await bus.wait_for_service("policy", timeout_s=30)
+        except TimeoutError:
+            raise TimeoutError(f"no policy service in cell {settings.cell!r} within 30 s") from None
         chunks = bus.subscribe(POLICY_ACTIONS, depth=64)
         events, request = bus.publisher(EPISODE_EVENTS), bus.publisher(ROBOT_CHUNK_REQUEST)
-        publishers = declare_publishers(episode, bus, lambda key: key not in skipped)
+        publishers = declare_publishers(routes, bus, lambda key: key not in skipped)
         await events.wait_matched(timeout_s=30)  # the policy's subscriptions reached this process
         await request.wait_matched(timeout_s=30)
         if frames_key in publishers:
@@ -162,9 +210,16 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
         # no query before the policy has seen every input stream the recording has (state, twin scene)
         inputs = {TOPICS[name].key(settings.cell) for name in ("robot.state", "sim.scene")}
         pending = inputs & set(publishers)
-        for record in episode.iter_messages():
-            key = retarget(record.key, settings.cell)
+        check = PayloadCheck(settings.cell)
+        for record in episode.iter_messages(keys=list(routes)):
+            key = routes[record.key]
             if key in skipped:
+                continue
+            try:
+                payload, encoding = check(key, record)
+            except InvalidPayload as exc:
+                refused += 1
+                first_refusal = first_refusal or f"{record.key} at {record.log_time_ns}: {exc}"
                 continue
             frames = record.message
             pending.discard(key)
@@ -173,7 +228,7 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
             if query:
                 while chunks.get_nowait() is not None:  # chunks of earlier observations
                     pass
-            publishers[key].put(record.wire_payload(), record.encoding)
+            publishers[key].put(payload, encoding)
             if not query or not isinstance(frames, FrameSet):
                 continue
             next_query = frames.header.stamp_ns + int(args.query_every_s * 1e9)
@@ -190,8 +245,15 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
                 queries.append(row)
         events.put(EpisodeEvent(header=events.header(), episode_id=episode_id, kind=EpisodeEventKind.STOPPED))
         await asyncio.sleep(0.2)
+    except RecordingError as exc:
+        problems.append(f"reading stopped early: {exc}")
+    except TimeoutError as exc:  # no policy service, or it never subscribed
+        say(f"error: {args.file}: {exc or 'the policy service did not answer'}", err=True)
+        return 1
     finally:
         await bus.close()
+    if refused:
+        problems.append(f"{refused} payload(s) refused (first: {first_refusal})")
     summary = summarise(queries, REFERENCE_ACTION_NAMES)
     report_path: Path = args.report or args.file.with_suffix(".eval.json")
     report = {"file": str(args.file), "task": task, "queries": len(queries), "unanswered": timeouts,
@@ -203,7 +265,12 @@ async def run_evaluation(episode: EpisodeFile, settings: ReplaySettings, args: a
           f"report: {report_path}")  # fmt: skip
     for name, stats in summary.get("per_dimension", {}).items():
         say(f"  {name:<16} MAE {stats['mae']:.4f}  RMSE {stats['rmse']:.4f}  max {stats['max']:.4f}")
-    return 0 if queries else 1
+    if not queries:
+        problems.append("no chunk could be compared")
+    if problems:
+        say(f"error: evaluation of {args.file}: " + "; ".join(problems), err=True)
+        return 1
+    return 0
 
 
 async def _wait_chunk(chunks: Any, wanted_stamp_ns: int, timeout_s: float) -> ActionChunk | None:

@@ -9,6 +9,11 @@ on its original key, moved to the target cell (``--cell``), in log-time order:
 - ``--topics`` / ``--exclude``: topic names of the table or key expressions below the cell;
 - ``--start-offset-s``: skip the first seconds of the recording; ``--loop``: start over at the end (Ctrl-C ends);
 - ``--evaluate``: policy evaluation mode (:mod:`vlacell.tools.evaluate`).
+- foreign topics (not ``vlacell/<cell>/...``, e.g. a rosbag2's ``/tf``) are replayed only where ``--map SRC=KEY``
+  routes them (:func:`plan_routes`); unmapped ones are an error, or left out with ``--skip-unmapped``;
+- every payload is checked before it is published (:class:`PayloadCheck`): on a key of the topic table it must
+  decode as that topic's message; elsewhere its encoding must fit Zenoh. A payload that fails is not sent but
+  counted (:attr:`ReplayStats.invalid`), so a partial replay is visible in the exit status.
 
 Threading: the asyncio loop opens and closes the bus; the timing and prefetch threads do the replay. The GIL
 switch interval is lowered to 0.5 ms and the heap frozen for the collector while it runs.
@@ -23,15 +28,19 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from pydantic_settings import SettingsConfigDict
 
-from vlacell.contracts.topics import TOPICS, cell_key
+from vlacell.contracts.limits import MAX_ENCODING_CHARS
+from vlacell.contracts.messages.base import SchemaError
+from vlacell.contracts.messages.codec import DecodeError, decode, decode_as, encoding_of
+from vlacell.contracts.topics import ROOT, TOPICS, Topic, cell_key, key_matches
 from vlacell.core.bus import Bus, RawPublisher
 from vlacell.core.settings import ServiceSettings
-from vlacell.mcap.reader import EpisodeFile, RecordingError
+from vlacell.mcap.reader import EpisodeFile, Recorded, RecordingError
 
 log = logging.getLogger(__name__)
 _SPIN_S = 0.0003
@@ -50,6 +59,140 @@ def retarget(key: str, cell: str) -> str:
     if len(parts) < 3 or parts[0] != "vlacell":
         raise ValueError(f"{key!r} is not a vlacell key")
     return cell_key(cell, parts[2])
+
+
+class RouteError(ValueError):
+    """Topics of a recording that have nowhere to go in the cell: ``unmapped`` lists them."""
+
+    def __init__(self, unmapped: Sequence[str]) -> None:
+        shown = ", ".join(repr(t) for t in unmapped[:5]) + (
+            f" and {len(unmapped) - 5} more" if len(unmapped) > 5 else ""
+        )
+        super().__init__(f"{len(unmapped)} topic(s) are not vlacell keys: {shown}; route them with --map SRC=KEY "
+                         "(KEY: a topic name such as robot.state, or a key below the cell) or leave them out "
+                         "with --skip-unmapped")  # fmt: skip
+        self.unmapped = list(unmapped)
+
+
+_WILD = set("*$?#")
+
+
+def map_target(cell: str, key: str) -> str:
+    """Where ``--map SRC=KEY`` sends a topic in ``cell``: a topic name of the table (without placeholders), a
+    vlacell key of any cell (moved to ``cell``) or a key below the cell. Raises ``ValueError`` for a wildcard, an
+    empty chunk or a topic name that needs placeholders."""
+    if key in TOPICS:
+        row = TOPICS[key]
+        if row.placeholders:
+            raise ValueError(
+                f"topic {key} needs {', '.join(row.placeholders)}: give its key, e.g. {row.path}"
+            )
+        return row.key(cell)
+    target = retarget(key, cell) if key.startswith(f"{ROOT}/") else cell_key(cell, key.strip("/"))
+    chunks = target.split("/")
+    if any(not c or _WILD & set(c) for c in chunks):
+        raise ValueError(f"--map target {key!r} must be a concrete key (no empty chunks or wildcards)")
+    return target
+
+
+def parse_maps(cell: str, items: Sequence[str]) -> dict[str, str]:
+    """``["SRC=KEY", ...]`` -> {recorded topic: key in ``cell``} (:func:`map_target`). Raises ``ValueError`` for
+    an item without ``=``, a bad target or a source given twice."""
+    out: dict[str, str] = {}
+    for item in items:
+        src, sep, key = item.rpartition("=")
+        if not sep or not src or not key:
+            raise ValueError(f"--map {item!r}: expected SRC=KEY")
+        if src in out:
+            raise ValueError(f"--map: {src!r} is mapped twice")
+        out[src] = map_target(cell, key)
+    return out
+
+
+def plan_routes(
+    topics: Iterable[str], cell: str, maps: Mapping[str, str] | None = None, *, skip_unmapped: bool = False
+) -> tuple[dict[str, str], list[str]]:
+    """Where each recorded topic goes in ``cell``: (routes {topic: key}, topics left out).
+
+    A mapped topic goes where ``maps`` says (even a vlacell key), another vlacell key moves to ``cell``
+    (:func:`retarget`). Raises :class:`RouteError` for unmapped foreign topics unless ``skip_unmapped``, and
+    ``ValueError`` for a map whose source is not in ``topics``."""
+    maps = dict(maps or {})
+    topics = list(topics)
+    missing = sorted(set(maps) - set(topics))
+    if missing:
+        raise ValueError(f"--map: no topic {', '.join(repr(m) for m in missing)} in the recording")
+    routes: dict[str, str] = {}
+    unmapped: list[str] = []
+    for t in topics:
+        if t in maps:
+            routes[t] = maps[t]
+            continue
+        try:
+            routes[t] = retarget(t, cell)
+        except ValueError:
+            unmapped.append(t)
+    if unmapped and not skip_unmapped:
+        raise RouteError(unmapped)
+    return routes, unmapped
+
+
+def vlacell_routes(episode: EpisodeFile, cell: str) -> dict[str, str]:
+    """Every topic of a vlacell recording moved to ``cell``. Raises :class:`RouteError` for foreign topics."""
+    return plan_routes(episode.topics(), cell)[0]
+
+
+class InvalidPayload(ValueError):
+    """A recorded payload that must not go on the bus (the reason is the message)."""
+
+
+class PayloadCheck:
+    """Checks a recorded message before it is republished on ``key`` and returns (payload, encoding).
+
+    On a key of the topic table the message must be (or decode as) that topic's message type: a typed message of
+    another type, a payload that does not decode, or one under a foreign encoding that does not decode as the
+    topic's type raises :class:`InvalidPayload`. A foreign-encoded payload that does decode goes out under the
+    vlacell encoding. On any other key the payload goes as is if its encoding fits Zenoh. Not thread-safe (one
+    per prefetch thread)."""
+
+    def __init__(self, cell: str) -> None:
+        self._cell = cell
+        self._topics: dict[str, Topic[Any] | None] = {}
+
+    def _topic(self, key: str) -> Topic[Any] | None:
+        if key not in self._topics:
+            rows = [t for t in TOPICS.values() if key_matches(t.pattern(self._cell), key)]
+            self._topics[key] = rows[0] if rows else None
+        return self._topics[key]
+
+    def __call__(self, key: str, record: Recorded) -> tuple[bytes, str]:
+        row = self._topic(key)
+        if record.message is not None:
+            if row is not None and not isinstance(record.message, row.message):
+                raise InvalidPayload(f"a {type(record.message).__name__} cannot go on {row.name}")
+            return record.wire_payload(), record.encoding
+        assert record.payload is not None
+        if row is None:
+            if len(record.encoding) > MAX_ENCODING_CHARS:
+                raise InvalidPayload(
+                    f"its encoding is {len(record.encoding)} characters (at most {MAX_ENCODING_CHARS})"
+                )
+            return record.payload, record.encoding
+        try:
+            message = decode(record.payload, record.encoding)
+        except SchemaError:  # a foreign encoding label: the payload itself may still be a vlacell message
+            try:
+                decode_as(row.message, record.payload)
+            except DecodeError as exc:
+                raise InvalidPayload(
+                    f"not a {row.message.__name__} for {row.name}: {str(exc)[:160]}"
+                ) from exc
+            return record.payload, encoding_of(row.message)
+        except DecodeError as exc:
+            raise InvalidPayload(f"does not decode: {str(exc)[:160]}") from exc
+        if not isinstance(message, row.message):
+            raise InvalidPayload(f"a {type(message).__name__} cannot go on {row.name}")
+        return record.payload, record.encoding
 
 
 def filter_patterns(cell: str, names: Sequence[str]) -> list[str]:
@@ -81,19 +224,22 @@ async def wait_for_subscribers(
 
 
 def declare_publishers(
-    episode: EpisodeFile, bus: Bus, keep: Callable[[str], bool]
+    routes: Mapping[str, str], bus: Bus, keep: Callable[[str], bool]
 ) -> dict[str, RawPublisher]:
-    """A raw publisher for every key of ``episode``, moved to ``bus``'s cell, that ``keep`` accepts."""
-    keys = (retarget(recorded, bus.cell) for recorded in episode.topics())
-    return {key: bus.raw_publisher(key) for key in keys if keep(key)}
+    """A raw publisher for every routed key (:func:`plan_routes`) that ``keep`` accepts."""
+    return {key: bus.raw_publisher(key) for key in set(routes.values()) if keep(key)}
 
 
 @dataclass
 class ReplayStats:
-    """What a replay did: messages per key, the lateness of each send (s, actual - scheduled), loops, and how
-    many of its keys had a subscriber when it began."""
+    """What a replay did: messages per key, the lateness of each send (s, actual - scheduled), loops, how many
+    of its keys had a subscriber when it began, payloads refused per key (with the first reason) and why reading
+    stopped early (``error``; None when it did not)."""
 
     sent: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+    invalid_reason: dict[str, str] = field(default_factory=dict)
+    error: str | None = None
     subscribed_keys: int = 0
     lateness_s: list[float] = field(default_factory=list)
     send_times_s: list[float] = field(default_factory=list)
@@ -102,7 +248,13 @@ class ReplayStats:
 
     @property
     def total(self) -> int:
+        """Messages published."""
         return sum(self.sent.values())
+
+    @property
+    def refused(self) -> int:
+        """Payloads not published because they failed :class:`PayloadCheck`."""
+        return sum(self.invalid.values())
 
 
 async def replay(
@@ -110,6 +262,7 @@ async def replay(
     bus: Bus,
     *,
     rate: float | None = 1.0,
+    routes: Mapping[str, str] | None = None,
     keep: Callable[[str], bool] = lambda _key: True,
     start_offset_s: float = 0.0,
     loop: bool = False,
@@ -118,12 +271,15 @@ async def replay(
 ) -> ReplayStats:
     """Republish ``episode`` on ``bus`` (see the module docstring). ``rate`` None = as fast as possible.
 
-    ``keep`` is applied to the retargeted key. Before the first message, waits up to ``wait_subscribers_s``
-    for the cell's subscribers to be known (:func:`wait_for_subscribers`). Raises ``ValueError`` for a
-    non-positive rate, :class:`~vlacell.mcap.reader.RecordingError` for an unreadable file."""
+    ``routes`` says where each recorded topic goes (default: :func:`vlacell_routes`); ``keep`` is applied to
+    the routed key. Before the first message, waits up to ``wait_subscribers_s`` for the cell's subscribers to
+    be known (:func:`wait_for_subscribers`). A file that turns out unreadable part-way ends the replay with
+    ``stats.error`` set. Raises ``ValueError`` for a non-positive rate, :class:`RouteError` for foreign topics
+    without ``routes``."""
     if rate is not None and rate <= 0:
         raise ValueError(f"rate must be positive, got {rate}")
-    publishers = declare_publishers(episode, bus, keep)  # before the clock starts: none on the hot path
+    routes = dict(routes) if routes is not None else vlacell_routes(episode, bus.cell)
+    publishers = declare_publishers(routes, bus, keep)  # before the clock starts: none on the hot path
     stats = ReplayStats()
     stats.subscribed_keys = await wait_for_subscribers(publishers, wait_subscribers_s)
     # The prefetch thread decodes while the loop waits to send: hand the GIL over in 0.5 ms, not Python's 5 ms.
@@ -135,7 +291,7 @@ async def replay(
     gc.freeze()
     try:
         start_ns = episode.start_ns + int(start_offset_s * 1e9)
-        await asyncio.to_thread(_replay_loops, episode, bus.cell, publishers, stats, rate, keep,
+        await asyncio.to_thread(_replay_loops, episode, bus.cell, routes, publishers, stats, rate,
                                 start_ns=start_ns, loop=loop, max_loops=max_loops)  # fmt: skip
     finally:
         gc.unfreeze()
@@ -146,10 +302,10 @@ async def replay(
 def _replay_loops(
     episode: EpisodeFile,
     cell: str,
+    routes: Mapping[str, str],
     publishers: dict[str, RawPublisher],
     stats: ReplayStats,
     rate: float | None,
-    keep: Callable[[str], bool],
     *,
     start_ns: int,
     loop: bool,
@@ -160,7 +316,8 @@ def _replay_loops(
     began = time.perf_counter()
     while True:
         items: queue.Queue[tuple[str, bytes, str, int] | None] = queue.Queue(maxsize=_PREFETCH)
-        reader = threading.Thread(target=_prefetch, args=(episode, cell, keep, start_ns, items),
+        check = PayloadCheck(cell)
+        reader = threading.Thread(target=_prefetch, args=(episode, routes, publishers, check, start_ns, items, stats),
                                   name="replay-prefetch", daemon=True)  # fmt: skip
         reader.start()
         while reader.is_alive() and not items.full():  # read ahead before the clock starts
@@ -184,25 +341,36 @@ def _replay_loops(
             stats.sent[key] = stats.sent.get(key, 0) + 1
         reader.join()
         stats.loops += 1
-        if not loop or (max_loops is not None and stats.loops >= max_loops) or first is None:
+        if not loop or (max_loops is not None and stats.loops >= max_loops) or first is None or stats.error:
             break
     stats.elapsed_s = time.perf_counter() - began
 
 
 def _prefetch(
     episode: EpisodeFile,
-    cell: str,
-    keep: Callable[[str], bool],
+    routes: Mapping[str, str],
+    publishers: Mapping[str, RawPublisher],
+    check: PayloadCheck,
     start_ns: int,
     out: queue.Queue[tuple[str, bytes, str, int] | None],
+    stats: ReplayStats,
 ) -> None:
-    """Prefetch thread: read, re-attach images and encode ahead of the timing loop; ``None`` marks the end."""
+    """Prefetch thread: read, re-attach images, check and encode ahead of the timing loop; ``None`` marks the
+    end. Refused payloads are counted in ``stats`` (this thread is the only writer of ``invalid``)."""
     try:
-        for record in episode.iter_messages(start_ns=start_ns):
-            key = retarget(record.key, cell)
-            if keep(key):
-                out.put((key, record.wire_payload(), record.encoding, record.log_time_ns))
+        for record in episode.iter_messages(
+            keys=[t for t, k in routes.items() if k in publishers], start_ns=start_ns
+        ):
+            key = routes[record.key]
+            try:
+                payload, encoding = check(key, record)
+            except InvalidPayload as exc:
+                stats.invalid[key] = stats.invalid.get(key, 0) + 1
+                stats.invalid_reason.setdefault(key, f"{record.key} at {record.log_time_ns}: {exc}")
+                continue
+            out.put((key, payload, encoding, record.log_time_ns))
     except (RecordingError, ValueError) as exc:
-        log.error("replay stopped: the recording is unreadable here", extra={"error": str(exc)[:300]})
+        stats.error = str(exc)[:300]
+        log.error("replay stopped: the recording is unreadable here", extra={"error": stats.error})
     finally:
         out.put(None)

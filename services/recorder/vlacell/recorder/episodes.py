@@ -126,7 +126,7 @@ class EpisodeStore:
         path = self.mcap_path(info.id)
         update: dict[str, Any] = {"status": Status.CRASHED, "outcome": Outcome.CRASHED}
         try:
-            report = recover(path)
+            report = recover(path, in_place=True)
             episode = open_episode(path)
             update |= {
                 "messages": episode.topics(),
