@@ -45,6 +45,28 @@ def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool 
     return True if relative in LEROBOT_MODULES else None
 
 
+#: a test that takes longer than this is named as it ends (so a CI log that is cut off still says where the
+#: time went)
+SLOW_TEST_S = 30.0
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """Name each slow test, with its duration, on the terminal as soon as it ends."""
+    if report.when != "call" or report.duration < SLOW_TEST_S:
+        return
+    terminal = _terminal
+    if terminal is not None:
+        terminal.write_line(f"[slow test] {report.nodeid}: {report.duration:.0f} s")
+
+
+_terminal: pytest.TerminalReporter | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    global _terminal
+    _terminal = config.pluginmanager.get_plugin("terminalreporter")
+
+
 @pytest.fixture
 def endpoint() -> str:
     """A fresh TCP loopback endpoint for one test's Zenoh network."""

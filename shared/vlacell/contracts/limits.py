@@ -1,9 +1,11 @@
 """Bounds on everything that crosses the wire: what a well-formed message may hold, and no more.
 
-A message inside these bounds is safe for every consumer's arithmetic: stamps stay far inside int64 (sums and
-differences of two stamps never overflow), a chunk cannot queue motion for longer than its horizon, and no
-payload can nest deeper than a decoder's stack. The codec and the message models enforce them; a payload
-outside them is rejected (counted, logged) like any other malformed one.
+A payload larger than its topic's bound (:attr:`vlacell.contracts.topics.Topic.max_bytes`) is refused by the
+transport before it is copied out of the network library or decoded, so a flood of huge payloads costs a
+subscriber almost nothing. A message inside these bounds is safe for every consumer's arithmetic: stamps stay
+far inside int64 (sums and differences of two stamps never overflow), a chunk cannot queue motion for longer
+than its horizon, and no payload can nest deeper than a decoder's stack. The codec and the message models
+enforce them; a payload outside them is rejected (counted, logged) like any other malformed one.
 """
 
 from __future__ import annotations
@@ -28,6 +30,13 @@ MAX_IMAGE_SIDE_PX: Final[int] = 8192
 MAX_NESTING: Final[int] = 32
 #: the most raw blobs (arrays, bytes) one payload may carry
 MAX_BLOBS: Final[int] = 256
+#: the largest payload any topic carries (bytes): a frame set of three 2048x2048 RGB images fits
+MAX_PAYLOAD_BYTES: Final[int] = 64 << 20
+#: the largest payload of a small command or signal (twist, pose, joint, gripper, e-stop, chunk request, clock)
+MAX_COMMAND_PAYLOAD_BYTES: Final[int] = 64 << 10
+#: the largest action chunk a valid one can be: its steps of float32 actions and int64 stamps, plus its names
+#: and header (about 4.4 MB)
+MAX_CHUNK_PAYLOAD_BYTES: Final[int] = MAX_CHUNK_STEPS * (MAX_VECTOR_DIMS * 4 + 8) + (256 << 10)
 #: the longest encoding string a payload may be published with (Zenoh itself fails on longer ones)
 MAX_ENCODING_CHARS: Final[int] = 200
 #: the fastest linear speed a command may ask for (m/s); the safety layer clamps far lower

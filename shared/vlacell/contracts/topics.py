@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
+from vlacell.contracts.limits import MAX_CHUNK_PAYLOAD_BYTES, MAX_COMMAND_PAYLOAD_BYTES, MAX_PAYLOAD_BYTES
 from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
@@ -115,6 +116,8 @@ class Topic[M: Message]:
     message: type[M]
     qos: QoS
     description: str
+    #: the largest payload a subscriber accepts (bytes); a larger one is refused unread
+    max_bytes: int = MAX_PAYLOAD_BYTES
 
     @property
     def placeholders(self) -> tuple[str, ...]:
@@ -247,15 +250,31 @@ ROBOT_TWIST: Topic[TwistCommand] = Topic(
     TwistCommand,
     COMMAND,
     "Cartesian twist (+ optional gripper) commands: teleop, tools",
+    max_bytes=MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_POSE: Topic[PoseCommand] = Topic(
-    "robot.pose", "robot/command/pose", PoseCommand, COMMAND, "Cartesian pose targets"
+    "robot.pose",
+    "robot/command/pose",
+    PoseCommand,
+    COMMAND,
+    "Cartesian pose targets",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_JOINT: Topic[JointCommand] = Topic(
-    "robot.joint", "robot/command/joint", JointCommand, COMMAND, "joint position targets"
+    "robot.joint",
+    "robot/command/joint",
+    JointCommand,
+    COMMAND,
+    "joint position targets",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_GRIPPER: Topic[GripperCommand] = Topic(
-    "robot.gripper", "robot/command/gripper", GripperCommand, COMMAND, "gripper opening targets"
+    "robot.gripper",
+    "robot/command/gripper",
+    GripperCommand,
+    COMMAND,
+    "gripper opening targets",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_ESTOP: Topic[EstopCommand] = Topic(
     "robot.estop",
@@ -263,6 +282,7 @@ ROBOT_ESTOP: Topic[EstopCommand] = Topic(
     EstopCommand,
     COMMAND,
     "latch the e-stop: anyone may send it; the robot acts on it ahead of everything queued",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_CHUNK_REQUEST: Topic[ChunkRequest] = Topic(
     "robot.chunk_request",
@@ -270,6 +290,7 @@ ROBOT_CHUNK_REQUEST: Topic[ChunkRequest] = Topic(
     ChunkRequest,
     EVENT,
     "the robot's action executor asks the policy for a new chunk (queue below the threshold)",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 SIM_SCENE: Topic[SceneState] = Topic(
     "sim.scene",
@@ -287,6 +308,7 @@ POLICY_ACTIONS: Topic[ActionChunk] = Topic(
     ActionChunk,
     COMMAND,
     "action chunks from the policy service, with the observation stamp and per-step target times",
+    MAX_CHUNK_PAYLOAD_BYTES,
 )
 POLICY_OBSERVATIONS: Topic[Observation] = Topic(
     "policy.observations",
@@ -308,6 +330,7 @@ CELL_CLOCK: Topic[ClockTick] = Topic(
     ClockTick,
     CONTROL_STREAM,
     "the cell's time when the twin's simulated clock is the cell's (published by the twin's robot service)",
+    MAX_COMMAND_PAYLOAD_BYTES,
 )
 DIAG_PING: Topic[Ping] = Topic("diag.ping", "diag/ping", Ping, EVENT, "bus round-trip check: requests")
 DIAG_PONG: Topic[Ping] = Topic(

@@ -315,6 +315,15 @@ class Subscription[M: Message](_SubscriptionBase[Received[M]]):
             log.exception("subscription callback failed", extra={"key": self.key})
             self.counters.add(dropped=1)
 
+    def _on_oversize(self, key: str, size: int, encoding: str) -> None:
+        """Delivery thread: a payload over the topic's bound, refused before it was copied or decoded."""
+        self.counters.add(received=1, bytes_received=size)
+        reason = (
+            f"a payload of {size} bytes is over {self.topic.name}'s bound of {self.topic.max_bytes} bytes"
+        )
+        self.counters.reject(reason)
+        self._warn.warning(f"reject:{self.key}", "rejected message", key=key, reason=reason)
+
     def _decode(self, payload: bytes, encoding: str) -> M:
         schema, version = parse_encoding(encoding)
         want = self.topic.message
@@ -559,7 +568,7 @@ class Bus:
             topic, key, queue, self._counter(key, topic.name), self.clock, self._warn, callback
         )
         try:
-            sub._attach(transport.declare_subscriber(key, sub._on_sample))
+            sub._attach(transport.declare_subscriber(key, sub._on_sample, topic.max_bytes, sub._on_oversize))
         except TransportError as exc:
             raise BusError(str(exc)) from exc
         self._subscriptions.append(sub)

@@ -19,7 +19,7 @@ import threading
 from collections.abc import Callable
 
 from vlacell.contracts.topics import QoS, key_matches
-from vlacell.core.transport import PresenceCallback, SampleCallback, TransportError
+from vlacell.core.transport import OversizeCallback, PresenceCallback, SampleCallback, TransportError
 
 
 class MemoryNetwork:
@@ -171,9 +171,26 @@ class MemoryTransport:
     def declare_publisher(self, key: str, encoding: str, qos: QoS) -> MemoryPublisher:
         return MemoryPublisher(self._require(), key)
 
-    def declare_subscriber(self, key_expr: str, callback: SampleCallback) -> _Declared:
+    def declare_subscriber(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        max_bytes: int | None = None,
+        oversize: OversizeCallback | None = None,
+    ) -> _Declared:
         network = self._require()
-        handle = network._subscribe(key_expr, callback)
+        deliver = callback
+        if max_bytes is not None:
+            bound = max_bytes
+
+            def deliver(key: str, payload: bytes, encoding: str) -> None:
+                if len(payload) > bound:
+                    if oversize is not None:
+                        oversize(key, len(payload), encoding)
+                    return
+                callback(key, payload, encoding)
+
+        handle = network._subscribe(key_expr, deliver)
         return self._keep(_Declared(lambda: network._unsubscribe(handle)))
 
     def declare_token(self, key: str) -> _Declared:

@@ -20,6 +20,8 @@ from vlacell.contracts.topics import QoS
 
 #: ``callback(key, payload, encoding)``: one delivered publication
 SampleCallback = Callable[[str, bytes, str], None]
+#: ``oversize(key, size_bytes, encoding)``: a publication refused for its size before it was copied
+OversizeCallback = Callable[[str, int, str], None]
 #: ``callback(key, alive)``: a liveliness token appeared (True) or vanished (False)
 PresenceCallback = Callable[[str, bool], None]
 
@@ -75,8 +77,15 @@ class Transport(Protocol):
         """A publisher of ``key`` with the publisher half of ``qos`` (congestion, priority, express)."""
         ...
 
-    def declare_subscriber(self, key_expr: str, callback: SampleCallback) -> Declared:
-        """Deliver every publication matching ``key_expr`` to ``callback`` (see the module docstring)."""
+    def declare_subscriber(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        max_bytes: int | None = None,
+        oversize: OversizeCallback | None = None,
+    ) -> Declared:
+        """Deliver every publication matching ``key_expr`` to ``callback`` (see the module docstring). One larger
+        than ``max_bytes`` goes to ``oversize`` instead, without its payload being copied (None: no bound)."""
         ...
 
     def declare_token(self, key: str) -> Declared:

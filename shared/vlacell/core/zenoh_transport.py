@@ -13,7 +13,13 @@ import zenoh
 
 from vlacell.contracts.topics import Congestion, Priority, QoS
 from vlacell.core.settings import BusSettings, ZenohMode
-from vlacell.core.transport import Declared, PresenceCallback, SampleCallback, TransportError
+from vlacell.core.transport import (
+    Declared,
+    OversizeCallback,
+    PresenceCallback,
+    SampleCallback,
+    TransportError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -133,9 +139,20 @@ class ZenohTransport:
             raise TransportError(f"cannot declare a publisher on {key}: {exc}") from exc
         return ZenohPublisher(key, zpub)
 
-    def declare_subscriber(self, key_expr: str, callback: SampleCallback) -> Declared:
+    def declare_subscriber(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        max_bytes: int | None = None,
+        oversize: OversizeCallback | None = None,
+    ) -> Declared:
         def on_sample(sample: zenoh.Sample) -> None:
-            callback(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+            payload = sample.payload
+            if max_bytes is not None and len(payload) > max_bytes:  # refused before the copy (9 ms for 7 MB)
+                if oversize is not None:
+                    oversize(str(sample.key_expr), len(payload), str(sample.encoding))
+                return
+            callback(str(sample.key_expr), payload.to_bytes(), str(sample.encoding))
 
         try:
             return _Handle(self._require().declare_subscriber(key_expr, on_sample))

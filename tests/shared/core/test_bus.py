@@ -21,6 +21,7 @@ import zenoh
 
 from tests.conftest import Processes, connector, listener, wait_http
 from vlacell.contracts.messages import (
+    ActionChunk,
     CameraFrame,
     FrameSet,
     Observation,
@@ -200,6 +201,32 @@ async def test_malformed_and_wrong_version_payloads_are_rejected_and_counted(
     logged = log.read_text()
     assert logged.count("rejected message") >= 1
     assert "incompatible schema version" in logged or "bad magic" in logged
+
+
+async def test_a_payload_over_its_topics_bound_is_refused_before_it_is_copied(
+    bus: Bus, endpoint: str
+) -> None:
+    """Over real Zenoh: a 7 MB payload on the chunk topic (bound 4.4 MB) is refused by size on the delivery thread,
+    counted with its reason; a good chunk right after it arrives."""
+    receiver = Bus(connector(endpoint), cell=bus.cell, service="robot")
+    await receiver.open()
+    try:
+        chunks = receiver.subscribe(topic("policy.actions"), depth=4)
+        raw = bus.raw_publisher(topic("policy.actions").key(bus.cell))
+        pub = bus.publisher(topic("policy.actions"))
+        await pub.wait_matched(timeout_s=10)
+        raw.put(b"\0" * 7_000_000, encoding_of(ActionChunk))
+        header = pub.header()
+        good = ActionChunk(header=header, observation_stamp_ns=header.stamp_ns, action_names=("x",),
+                           target_stamps_ns=np.array([header.stamp_ns + 1]),
+                           actions=np.zeros((1, 1), np.float32))  # fmt: skip
+        pub.put(good)
+        got = (await asyncio.wait_for(chunks.get(), 5)).message
+        assert got.header == good.header and chunks.get_nowait() is None
+        assert chunks.counters.rejected == 1 and chunks.counters.bytes_received > 7_000_000
+        assert "a payload of 7000000 bytes is over policy.actions's bound" in chunks.counters.last_rejection
+    finally:
+        await receiver.close()
 
 
 async def test_slow_subscriber_on_latest_topic_drops_oldest_and_never_blocks_publisher(

@@ -147,3 +147,35 @@ async def test_an_encoding_too_long_for_the_network_is_refused_at_the_sender(pai
 
 def test_the_table_covers_every_topic_and_every_message_has_a_sample() -> None:
     assert {t.message.SCHEMA for t in TOPICS.values()} <= set(SAMPLES)
+
+
+@pytest.mark.parametrize("name", sorted(n for n, t in TOPICS.items() if t.max_bytes < 64 << 20))
+async def test_a_payload_over_the_topics_bound_is_refused_unread(pair: tuple[Bus, Bus], name: str) -> None:
+    """A valid message padded one byte past the topic's bound: refused by size (counted, with the reason), never
+    decoded; the bound itself still passes (the positive control)."""
+    sender, receiver = pair
+    topic = TOPICS[name]
+    good = encode(SAMPLES[topic.message.SCHEMA])
+    params: dict[str, str] = dict.fromkeys(topic.placeholders, "top")
+    sub = receiver.subscribe(topic, depth=8, delivery=None, callback=None, **params)
+    raw = sender.raw_publisher(topic.key("c", **params))
+    raw.put(good + b"\0" * (topic.max_bytes + 1 - len(good)), encoding_of(topic.message))
+    assert sub.counters.rejected == 1 and sub.get_nowait() is None
+    assert f"over {name}'s bound of {topic.max_bytes} bytes" in sub.counters.last_rejection
+    assert sub.counters.bytes_received == topic.max_bytes + 1
+    raw.put(good + b"\0" * (topic.max_bytes - len(good)), encoding_of(topic.message))
+    got = sub.get_nowait()
+    assert got is not None and encode(got.message) == good, (
+        "a payload at the bound is read (trailing bytes ignored)"
+    )
+
+
+def test_a_valid_chunk_of_the_largest_shape_fits_its_topics_bound() -> None:
+    """The chunk bound follows from the message bounds: the biggest valid chunk (1000 steps, 1024 dimensions,
+    names of 64 characters) is under it, so the size check never refuses a message the model accepts."""
+    names = tuple(f"{i:064d}" for i in range(1024))
+    stamps = 10**18 + np.arange(1, MAX_CHUNK_STEPS + 1, dtype=np.int64) * 1_000_000
+    biggest = ActionChunk(header=SAMPLES["vlacell.policy.ActionChunk"].header, observation_stamp_ns=10**18,
+                          action_names=names, target_stamps_ns=stamps,
+                          actions=np.zeros((MAX_CHUNK_STEPS, 1024), np.float32))  # fmt: skip
+    assert len(encode(biggest)) < TOPICS["policy.actions"].max_bytes

@@ -1,8 +1,9 @@
 """``vlacell eval`` end to end: real cells (every service a process) on the twin, in lockstep on the cell's clock.
 
-The scripted expert passes the smoke suite, random actions fail it (so the scoring can fail), an interrupted run
-resumes, the score does not depend on the machine's load, and the twin at the reference's camera sizes (well
-below real time) still gets the cube into the box.
+The scripted expert passes a subset of the smoke suite (one trial per way of scoring), random actions fail (so the
+scoring can fail), an interrupted run resumes, the score does not depend on the machine's load, and the twin at
+the reference's camera sizes (well below real time) still gets the cube into the box. Kept to a few trials each
+(the whole smoke and paper suites are benchmarks, not tests).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from vlacell.mcap.reader import open_episode
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-def run_eval(out: Path, *args: str, timeout_s: float = 900) -> subprocess.CompletedProcess[str]:
+def run_eval(out: Path, *args: str, timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
     argv = [sys.executable, "-m", "vlacell.tools.cli", "eval", "--out", str(out), *args]
     return subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout_s, check=False)
 
@@ -40,19 +41,31 @@ def no_cell_processes_of(out: Path) -> bool:
     return not any(f"--cell {cell} " in found for cell in cells)
 
 
-@pytest.mark.timeout(900)
-def test_the_scripted_expert_passes_the_smoke_suite(tmp_path: Path) -> None:
-    out = tmp_path / "eval"
-    done = run_eval(out, "--suite", "smoke")
+#: one trial of each way of scoring: pick and place (T1), which cube (T6), compliance (T7), finding the box (T8)
+SCRIPTED = ("--suite", "smoke", "--only", "T1,T6,T7,T8")
+#: what the load test repeats under load
+LOADED = ("--suite", "smoke", "--only", "T1,T6")
+
+
+@pytest.fixture(scope="module")
+def scripted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The scripted expert over :data:`SCRIPTED` on an idle machine (shared by the tests below)."""
+    out = tmp_path_factory.mktemp("scripted") / "eval"
+    done = run_eval(out, *SCRIPTED)
     assert done.returncode == 0, done.stdout + done.stderr[-4000:]
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_the_scripted_expert_passes_the_smoke_subset(scripted: Path) -> None:
+    out = scripted
     result = rows(out)
-    assert len(result) == 9 and all(r["error"] is None for r in result), result
-    placed = sum(r["placed"] for r in result)
-    assert placed / len(result) >= 0.9, [(r["key"], r["picked"], r["placed"]) for r in result]
+    assert len(result) == 4 and all(r["error"] is None for r in result), result
+    assert {r["test"] for r in result} == {"T1", "T6", "T7", "T8"}
+    placed = [r for r in result if r["test"] in ("T1", "T6")]
+    assert all(r["placed"] for r in placed), [(r["key"], r["picked"], r["placed"]) for r in result]
     report = json.loads((out / "report.json").read_text())
-    assert report["aggregates"]["all"]["n"] == 7 and {t["id"] for t in report["tests"]} == {
-        f"T{i}" for i in range(1, 10)
-    }
+    assert {t["id"] for t in report["tests"]} >= {"T1", "T6", "T7", "T8"}
     assert (out / "chart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "## T6" in (
         out / "report.md"
     ).read_text()
@@ -60,36 +73,46 @@ def test_the_scripted_expert_passes_the_smoke_suite(tmp_path: Path) -> None:
     assert taken in ("green", "gray"), "T6 records which cube was taken"
     for r in result:  # every trial recorded, every recording readable, with the trial's scene in it
         episode = open_episode(Path(r["mcap"]))
+        assert episode.scan.sound
         assert episode.metadata["vlacell.episode"]["task"] == r["prompt"]
         assert any(key.endswith("/sim/task") for key in episode.topics())
     assert no_cell_processes_of(out)
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(300)
 def test_random_actions_fail_and_an_interrupted_run_resumes(tmp_path: Path) -> None:
     out = tmp_path / "eval"
-    argv = [sys.executable, "-m", "vlacell.tools.cli", "eval", "--out", str(out), "--suite", "smoke",
-            "--policy", "random", "--time-limit-s", "8"]  # fmt: skip
+    subset = ("--suite", "smoke", "--only", "T1,T2,T3,T4", "--policy", "random")
+    argv = [
+        sys.executable,
+        "-m",
+        "vlacell.tools.cli",
+        "eval",
+        "--out",
+        str(out),
+        *subset,
+        "--time-limit-s",
+        "5",
+    ]
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "trials.jsonl"
-    deadline = time.monotonic() + 300
-    while not (results.exists() and len(results.read_text().splitlines()) >= 2):
+    deadline = time.monotonic() + 180
+    while not (results.exists() and len(results.read_text().splitlines()) >= 1):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
     kept = rows(out)
-    assert 2 <= len(kept) < 9 and no_cell_processes_of(out)
-    refused = run_eval(out, "--suite", "smoke", "--policy", "random")
+    assert 1 <= len(kept) < 4 and no_cell_processes_of(out)
+    refused = run_eval(out, *subset, timeout_s=120)
     assert refused.returncode == 2 and "--resume" in refused.stderr, "an existing result is never overwritten"
-    resumed = run_eval(out, "--suite", "smoke", "--policy", "random", "--time-limit-s", "8", "--resume")
+    resumed = run_eval(out, *subset, "--time-limit-s", "5", "--resume", timeout_s=240)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = rows(out)
-    assert len(final) == 9 and {r["key"] for r in kept} <= {r["key"] for r in final}
-    assert len({r["key"] for r in final}) == 9, "no trial ran twice"
-    assert sum(r["placed"] for r in final) / 9 <= 0.10, [(r["key"], r["placed"]) for r in final]
-    assert "place 0/9" in resumed.stdout or sum(r["placed"] for r in final) == 0
+    assert len(final) == 4 and {r["key"] for r in kept} <= {r["key"] for r in final}
+    assert len({r["key"] for r in final}) == 4, "no trial ran twice"
+    assert sum(r["placed"] for r in final) == 0, [(r["key"], r["placed"]) for r in final]
 
 
 def cpu_seconds(pid: int) -> float:
@@ -105,15 +128,12 @@ def burn() -> list[subprocess.Popen[bytes]]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
-@pytest.mark.timeout(1200)
-def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path) -> None:
-    subset = ("--suite", "smoke", "--only", "T1,T6,T9")
-    idle = run_eval(tmp_path / "idle", *subset)
-    assert idle.returncode == 0, idle.stderr[-3000:]
+@pytest.mark.timeout(400)
+def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path, scripted: Path) -> None:
     burners = burn()
     started = time.monotonic()
     try:
-        loaded = run_eval(tmp_path / "loaded", *subset)
+        loaded = run_eval(tmp_path / "loaded", *LOADED, timeout_s=360)
         busy_s = [cpu_seconds(b.pid) for b in burners]
     finally:
         for b in burners:
@@ -126,16 +146,19 @@ def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path) -> None:
     assert sum(busy_s) > 0.6 * elapsed, f"the burners ran {busy_s} CPU s in {elapsed:.0f} s"
 
     def outcome(out: Path) -> list[tuple[str, bool, bool, str | None]]:
-        return [(r["key"], r["picked"], r["placed"], r["taken"]) for r in rows(out)]
+        return [
+            (r["key"], r["picked"], r["placed"], r["taken"]) for r in rows(out) if r["test"] in ("T1", "T6")
+        ]
 
-    assert outcome(tmp_path / "idle") == outcome(tmp_path / "loaded")
-    assert all(placed for _, _, placed, _ in outcome(tmp_path / "idle")), "a positive control: they succeed"
+    idle = outcome(scripted)
+    assert len(idle) == 2 and outcome(tmp_path / "loaded") == idle
+    assert all(placed for _, _, placed, _ in idle), "a positive control: they succeed"
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(300)
 def test_an_episode_at_the_reference_camera_size_still_succeeds(tmp_path: Path) -> None:
     out = tmp_path / "eval"
-    done = run_eval(out, "--suite", "smoke", "--only", "T1", "--camera-size", "720x720", timeout_s=800)
+    done = run_eval(out, "--suite", "smoke", "--only", "T1", "--camera-size", "720x720", timeout_s=280)
     assert done.returncode == 0, done.stderr[-3000:]
     (row,) = rows(out)
     assert row["picked"] and row["placed"], row
