@@ -17,6 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from vlacell.core.lifecycle import normal_scheduling
 from vlacell.core.settings import BusSettings
 from vlacell.tools.buscheck import free_tcp_port
 
@@ -52,14 +53,21 @@ SLOW_TEST_S = 30.0
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     """Name each slow test, with its duration, on the terminal as soon as it ends."""
-    if report.when != "call" or report.duration < SLOW_TEST_S:
+    if report.duration < SLOW_TEST_S:
         return
     terminal = _terminal
     if terminal is not None:
-        terminal.write_line(f"[slow test] {report.nodeid}: {report.duration:.0f} s")
+        terminal.write_line(f"[slow test] {report.nodeid} ({report.when}): {report.duration:.0f} s")
 
 
 _terminal: pytest.TerminalReporter | None = None
+
+
+@pytest.fixture(autouse=True)
+def _normal_scheduling() -> None:
+    """Every test starts on the normal scheduler: a real-time policy that Zenoh left on this thread would pass to
+    every process the test starts (see :func:`vlacell.core.lifecycle.normal_scheduling`)."""
+    normal_scheduling()
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -100,6 +108,7 @@ class Processes:
         """Start ``python argv...`` with stderr captured to a file; returns the process and that file."""
         log = self._tmp / f"{name}-{len(self._procs)}.log"
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        normal_scheduling()  # the child inherits this thread's policy
         with log.open("wb") as sink:
             proc = subprocess.Popen(
                 [sys.executable, *argv],

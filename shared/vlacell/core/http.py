@@ -24,7 +24,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from vlacell.core import __version__
 from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
-from vlacell.core.lifecycle import die_with_parent
+from vlacell.core.lifecycle import die_with_parent, normal_scheduling
 from vlacell.core.logs import configure_logging
 from vlacell.core.metrics import CONTENT_TYPE, Metric, render
 from vlacell.core.runtime import Service, ServiceRuntime, State, running
@@ -206,5 +206,6 @@ def run_service(
     status."""
     configure_logging(settings.log_level, settings.log_format, service=service.name, cell=settings.cell)
     die_with_parent()
+    normal_scheduling()
     runtime = ServiceRuntime(service, settings, clock=clock if clock is not None else clock_for(settings))
     return asyncio.run(serve(runtime, create_app(runtime, *routers)))

@@ -4,6 +4,13 @@ A launcher sets ``VLACELL_PARENT_PID`` in its children's environment; :func:`die
 every service) asks Linux to send this process SIGTERM when that parent ends, however it ends (SIGKILL too), so
 the service stops gracefully (its recording closed, its token withdrawn). A parent already gone by then (the race
 between ``fork`` and this call) makes the process exit at once. Elsewhere than Linux it does nothing.
+
+:func:`normal_scheduling` puts the calling thread back on Linux's time-sharing scheduler. Zenoh's shared-memory
+watchdog runs its threads at ``SCHED_FIFO`` 99, and a process's main thread has been seen there too (in a test
+process, after hours of Zenoh sessions); a child inherits the policy of the thread that starts it, so every
+service, evaluation cell and helper it started ran at real-time priority, and two busy children starved a 2-core
+machine outright (a ``vfork`` waiting forever for its child to be scheduled). Every vlacell process calls it at
+start and every launcher right before it starts a child.
 """
 
 from __future__ import annotations
@@ -20,6 +27,24 @@ log = logging.getLogger(__name__)
 #: the environment variable naming the parent a process must not outlive
 PARENT_ENV = "VLACELL_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
+
+
+_TIME_SHARING = tuple(
+    getattr(os, name) for name in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE") if hasattr(os, name)
+)
+
+
+def normal_scheduling() -> bool:
+    """Move the calling thread from a real-time scheduling policy back to ``SCHED_OTHER`` (see the module
+    docstring). Returns whether it was on a real-time one. A no-op where Linux's scheduler calls are missing;
+    lowering a thread's policy needs no privilege, so it does not raise."""
+    if not hasattr(os, "sched_getscheduler"):
+        return False
+    if os.sched_getscheduler(0) in _TIME_SHARING:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    log.warning("this thread ran at a real-time priority: moved back to the normal scheduler")
+    return True
 
 
 def die_with_parent(environ: dict[str, str] | None = None) -> bool:

@@ -1,9 +1,9 @@
 """``vlacell eval`` end to end: real cells (every service a process) on the twin, in lockstep on the cell's clock.
 
-The scripted expert passes a subset of the smoke suite (one trial per way of scoring), random actions fail (so the
+The scripted expert passes the smoke suite (one trial of each test), random actions fail a part of it (so the
 scoring can fail), an interrupted run resumes, the score does not depend on the machine's load, and the twin at
-the reference's camera sizes (well below real time) still gets the cube into the box. Kept to a few trials each
-(the whole smoke and paper suites are benchmarks, not tests).
+the reference's camera sizes (well below real time) still gets the cube into the box. Besides the smoke suite,
+a few trials each (the paper suite is a benchmark, not a test).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 from tests.harness.paths import REPO
+from vlacell.core.lifecycle import normal_scheduling
 from vlacell.mcap.reader import open_episode
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -41,15 +42,15 @@ def no_cell_processes_of(out: Path) -> bool:
     return not any(f"--cell {cell} " in found for cell in cells)
 
 
-#: one trial of each way of scoring: pick and place (T1), which cube (T6), compliance (T7), finding the box (T8)
-SCRIPTED = ("--suite", "smoke", "--only", "T1,T6,T7,T8")
+#: the whole smoke suite: one trial of each test T1-T9
+SCRIPTED = ("--suite", "smoke")
 #: what the load test repeats under load
 LOADED = ("--suite", "smoke", "--only", "T1,T6")
 
 
 @pytest.fixture(scope="module")
 def scripted(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The scripted expert over :data:`SCRIPTED` on an idle machine (shared by the tests below)."""
+    """The scripted expert over the smoke suite on an idle machine (shared by the tests below)."""
     out = tmp_path_factory.mktemp("scripted") / "eval"
     done = run_eval(out, *SCRIPTED)
     assert done.returncode == 0, done.stdout + done.stderr[-4000:]
@@ -57,15 +58,16 @@ def scripted(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.timeout(300)
-def test_the_scripted_expert_passes_the_smoke_subset(scripted: Path) -> None:
+def test_the_scripted_expert_passes_the_smoke_suite(scripted: Path) -> None:
     out = scripted
     result = rows(out)
-    assert len(result) == 4 and all(r["error"] is None for r in result), result
-    assert {r["test"] for r in result} == {"T1", "T6", "T7", "T8"}
-    placed = [r for r in result if r["test"] in ("T1", "T6")]
-    assert all(r["placed"] for r in placed), [(r["key"], r["picked"], r["placed"]) for r in result]
+    assert len(result) == 9 and all(r["error"] is None for r in result), result
+    placed = sum(r["placed"] for r in result)
+    assert placed / len(result) >= 0.9, [(r["key"], r["picked"], r["placed"]) for r in result]
     report = json.loads((out / "report.json").read_text())
-    assert {t["id"] for t in report["tests"]} >= {"T1", "T6", "T7", "T8"}
+    assert report["aggregates"]["all"]["n"] == 7 and {t["id"] for t in report["tests"]} == {
+        f"T{i}" for i in range(1, 10)
+    }
     assert (out / "chart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "## T6" in (
         out / "report.md"
     ).read_text()
@@ -125,7 +127,9 @@ def burn() -> list[subprocess.Popen[bytes]]:
     """Keep every core busy: four spinning processes per core at normal priority (the cell runs dozens of
     threads: with fewer, the scheduler still gives it most of the machine)."""
     count = 4 * (os.cpu_count() or 2)
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    normal_scheduling()  # they inherit this thread's policy: real-time burners would starve the machine outright
+    spin = "import os; os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\nwhile True: pass"
+    return [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(count)]
 
 
 @pytest.mark.timeout(400)

@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Dispatch to a subcommand; returns its exit status (2 for a usage error)."""
+    from vlacell.core.lifecycle import normal_scheduling  # light: os, ctypes, signal
+
+    normal_scheduling()  # never inherit a real-time policy from whoever started this process
     args = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     if not args or args[0] not in COMMANDS:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from vlacell.contracts.ports import HTTP_PORTS, SERVICES
 from vlacell.contracts.reference import TWIN_ACTION_MAPPING
-from vlacell.core.lifecycle import PARENT_ENV
+from vlacell.core.lifecycle import PARENT_ENV, normal_scheduling
 from vlacell.core.settings import BusSettings, ZenohMode
 from vlacell.tools.buscheck import free_tcp_port
 from vlacell.tools.status import http_get
@@ -158,6 +158,7 @@ class Cell:
                     *([] if name == "router" else ["--clock", self.plan.clock]), *service_args(name, self.plan),
                     *self.plan.extra_args.get(name, ())]  # fmt: skip
             log_path = self.plan.log_dir / f"{name}.log"
+            normal_scheduling()  # the child inherits this thread's policy
             with log_path.open("wb") as sink:
                 proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)  # fmt: skip
@@ -172,6 +173,7 @@ class Cell:
         old = self.launched[name]
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
                PARENT_ENV: str(os.getpid())}  # fmt: skip
+        normal_scheduling()  # the child inherits this thread's policy
         with old.log_path.open("ab") as sink:
             proc = subprocess.Popen(old.argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
                                     env=env, start_new_session=True)  # fmt: skip
