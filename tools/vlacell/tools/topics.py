@@ -1,4 +1,5 @@
-"""``vlacell topics``: print the wire contract (key expressions, message types, schema versions, QoS)."""
+"""``vlacell topics``: print the wire contract (key expressions, message types, schema versions, QoS, and the
+largest payload each topic's subscribers accept)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "congestion": t.qos.congestion.value,
             "priority": t.qos.priority.value,
             "express": t.qos.express,
+            "max_bytes": t.max_bytes,
             "description": t.description,
         }
         for t in TOPICS.values()
@@ -35,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         sys.stdout.write(json.dumps(rows, indent=2) + "\n")
         return 0
-    cols = ["key", "message", "delivery", "depth", "congestion", "priority", "express"]
+    cols = ["key", "message", "delivery", "depth", "congestion", "priority", "express", "max_bytes"]
     widths = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
     lines = ["  ".join(c.ljust(widths[c]) for c in cols)]
     lines += ["  ".join(str(r[c]).ljust(widths[c]) for c in cols) for r in rows]
