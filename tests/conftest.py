@@ -55,12 +55,12 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     """Name each slow test, with its duration, on the terminal as soon as it ends."""
     if report.duration < SLOW_TEST_S:
         return
-    terminal = _terminal
+    terminal = _config.pluginmanager.get_plugin("terminalreporter") if _config is not None else None
     if terminal is not None:
         terminal.write_line(f"[slow test] {report.nodeid} ({report.when}): {report.duration:.0f} s")
 
 
-_terminal: pytest.TerminalReporter | None = None
+_config: pytest.Config | None = None
 
 
 @pytest.fixture(autouse=True)
@@ -71,8 +71,8 @@ def _normal_scheduling() -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    global _terminal
-    _terminal = config.pluginmanager.get_plugin("terminalreporter")
+    global _config
+    _config = config
 
 
 @pytest.fixture

@@ -29,10 +29,11 @@ TASK = "Pick up the green cube and put it in the blue box."
 
 def processes_with(marker: str) -> list[str]:
     """Command lines of live processes that contain ``marker`` (``--cell NAME``, or a unique path) followed by a
-    space or the end of the line."""
-    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True, check=True).stdout
+    space or the end of the line. Whole command lines (``-ww``): ps cuts them at 80 columns otherwise, and a
+    checkout in a longer path then hides the cell name."""
+    out = subprocess.run(["ps", "-ww", "-eo", "pid,args"], capture_output=True, text=True, check=True).stdout
     pattern = re.compile(re.escape(marker.rstrip()) + r"(\s|$)")
-    return [line for line in out.splitlines()[1:] if pattern.search(line) and "ps -eo" not in line]
+    return [line for line in out.splitlines()[1:] if pattern.search(line) and "ps -ww" not in line]
 
 
 def start_logged(log: Path, *argv: str) -> subprocess.Popen[bytes]:

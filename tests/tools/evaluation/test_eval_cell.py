@@ -38,7 +38,7 @@ def rows(out: Path) -> list[dict[str, Any]]:
 def no_cell_processes_of(out: Path) -> bool:
     """No process of this run's cells is alive (their command lines name the cell, which names the run's pid)."""
     cells = {r["cell"] for r in rows(out)} if (out / "trials.jsonl").exists() else set()
-    found = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
+    found = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True, check=True).stdout
     return not any(f"--cell {cell} " in found for cell in cells)
 
 
