@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Chunk, Footer
+from mcap.records import Channel, Chunk, Footer
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
@@ -37,6 +37,12 @@ METADATA: tuple[tuple[str, dict[str, str]], ...] = (("robot", {"model": "ur10e",
 
 #: one message: (topic, log time ns, data)
 Sent = tuple[str, int, bytes]
+
+
+def _write_file(folder: Path, name: str, data: bytes) -> Path:
+    path = folder / f"{name}.mcap"
+    path.write_bytes(data)
+    return path
 
 
 @dataclass(frozen=True)
@@ -60,9 +66,7 @@ class Shape:
         return out
 
     def write(self, folder: Path) -> Path:
-        path = folder / f"{self.name}.mcap"
-        path.write_bytes(self.data)
-        return path
+        return _write_file(folder, self.name, self.data)
 
 
 @dataclass(frozen=True)
@@ -80,9 +84,7 @@ class Damaged:
     not_mcap: bool = False
 
     def write(self, folder: Path) -> Path:
-        path = folder / f"{self.name}.mcap"
-        path.write_bytes(self.data)
-        return path
+        return _write_file(folder, self.name, self.data)
 
 
 @dataclass(frozen=True)
@@ -177,8 +179,8 @@ def stream_messages(data: bytes) -> tuple[list[Sent], bool]:
     out: list[Sent] = []
     try:
         for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-            if type(record).__name__ == "Channel":
-                topics[record.id] = record.topic  # type: ignore[attr-defined]
+            if isinstance(record, Channel):
+                topics[record.id] = record.topic
             elif isinstance(record, McapMessage):
                 out.append((topics[record.channel_id], record.log_time, bytes(record.data)))
     except (
@@ -187,8 +189,7 @@ def stream_messages(data: bytes) -> tuple[list[Sent], bool]:
         ValueError,
         KeyError,
         struct.error,
-    ) as exc:  # the official reader's view of damage
-        del exc
+    ):  # the official reader's view of damage
         return out, False
     return out, True
 
@@ -201,13 +202,13 @@ def chunks_of(data: bytes) -> list[tuple[Chunk, list[Sent]]]:
         if isinstance(record, Chunk):
             inside: list[Sent] = []
             for inner in breakup_chunk(record, validate_crc=True):
-                if type(inner).__name__ == "Channel":
-                    topics[inner.id] = inner.topic  # type: ignore[attr-defined]
+                if isinstance(inner, Channel):
+                    topics[inner.id] = inner.topic
                 elif isinstance(inner, McapMessage):
                     inside.append((topics[inner.channel_id], inner.log_time, bytes(inner.data)))
             out.append((record, inside))
-        elif type(record).__name__ == "Channel":
-            topics[record.id] = record.topic  # type: ignore[attr-defined]
+        elif isinstance(record, Channel):
+            topics[record.id] = record.topic
     return out
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
+from tests.conftest import listener
 from tests.harness.mcap_shapes import DAMAGED_SHAPES, SHAPE_LIST, Damaged, Shape
 from tests.harness.paths import REPO
 from tests.harness.samples import mixed_messages, write_episode
@@ -218,8 +219,6 @@ def foreign_with_vlacell_payloads(path: Path, states: list[RobotState], bad: int
 async def replay_into(endpoint: str, cell: str, *argv: str) -> tuple[int, str, str, list[RobotState], int]:
     """Run ``vlacell replay ARGV --max`` into ``cell`` while this process listens; (exit status, stdout, stderr,
     robot states received, twists received)."""
-    from tests.conftest import listener
-
     bus = Bus(listener(endpoint), cell=cell, service="listener")
     await bus.open()
     states = bus.subscribe(ROBOT_STATE, depth=1000)

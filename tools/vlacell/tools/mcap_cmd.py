@@ -39,8 +39,8 @@ def info_lines(episode: EpisodeFile) -> list[str]:
     """What ``vlacell mcap info`` prints for ``episode`` (without the exit status)."""
     scan = episode.scan
     state = "whole and sound" if scan.sound else scan.reason
-    if scan.complete and not scan.has_summary:
-        state += " (no summary section)" if scan.sound else ""
+    if scan.sound and not scan.has_summary:
+        state += " (no summary section)"
     lines = [
         f"{episode.path}: MCAP, {scan.size} bytes, profile {scan.profile!r}, library {scan.library!r}",
         f"  state: {state}",

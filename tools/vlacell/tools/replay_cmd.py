@@ -20,7 +20,7 @@ from vlacell.core.logs import configure_logging
 from vlacell.core.settings import load_settings
 from vlacell.mcap.reader import EpisodeFile, RecordingError, open_episode
 from vlacell.tools.cli import say
-from vlacell.tools.evaluate import EvaluationError, check_evaluable, run_evaluation
+from vlacell.tools.evaluate import run_evaluation
 from vlacell.tools.replay import ReplaySettings, ReplayStats, filter_patterns, parse_maps, plan_routes, replay
 
 
@@ -86,12 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # RouteError included
         say(f"error: {args.file}: {exc}", err=True)
         return 2
-    if args.evaluate:
-        try:
-            check_evaluable(episode, routes, settings.cell)
-        except EvaluationError as exc:
-            say(f"error: {args.file}: {exc}", err=True)
-            return 1
+    if args.evaluate:  # it checks the file has what it needs before it opens the bus
         return asyncio.run(run_evaluation(episode, routes, settings, args, file_problems(episode)))
     if not any(episode.topics().get(t, 0) for t in routes):
         what = "no messages" if not sum(episode.topics().values()) else "no messages on the topics replayed"
