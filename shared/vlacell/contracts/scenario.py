@@ -7,7 +7,10 @@ can be logged, stored with an episode and replayed exactly. Plain data: thread-s
 Layout (it follows the reference cell, which used a 5 x 5 grid of cube positions and 9 box zones):
 
 - cubes are sampled on a 5 x 5 grid over :data:`CUBE_AREA_M` with a little jitter and any yaw;
-- the box is sampled in one of 9 zones (3 x 3 over :data:`BOX_ZONE_CENTRES_M`) with a little jitter;
+- the box is sampled in one of 9 zones (3 x 3 over :data:`BOX_ZONE_CENTRES_M`) with a little jitter, turned
+  about z by ``yaw_rad`` (0 unless asked for);
+- up to :data:`MAX_DISTRACTORS` distractor objects (a can, a puck, a bar; colours no cube or box has) may stand
+  on the table, clear of the cubes by :data:`DISTRACTOR_CLEARANCE_M` and of the box;
 - the start pose is :data:`DEFAULT_START_JOINTS_RAD` (gripper 0.35 m above the table, pointing down).
 """
 
@@ -26,10 +29,14 @@ from vlacell.contracts.ur10e import JOINT_RANGES_RAD
 CubeColor = Literal["green", "yellow", "blue", "gray", "orange"]
 BoxColor = Literal["blue", "black", "orange"]
 BoxShape = Literal["square", "round", "cardboard"]
+DistractorKind = Literal["can", "puck", "bar"]
+DistractorColor = Literal["red", "white", "purple"]
 
 CUBE_COLORS: tuple[CubeColor, ...] = get_args(CubeColor)
 BOX_COLORS: tuple[BoxColor, ...] = get_args(BoxColor)
 BOX_SHAPES: tuple[BoxShape, ...] = get_args(BoxShape)
+DISTRACTOR_KINDS: tuple[DistractorKind, ...] = get_args(DistractorKind)
+DISTRACTOR_COLORS: tuple[DistractorColor, ...] = get_args(DistractorColor)
 
 #: edge length of every cube (m)
 CUBE_SIZE_M = 0.04
@@ -148,8 +155,15 @@ class CubeSpec(BaseModel):
         return self
 
 
+def _yawed_half_extent(half_x: float, half_y: float, yaw_rad: float) -> tuple[float, float]:
+    """Half extents (x, y) of the axis-aligned bounds of a ``2 half_x`` x ``2 half_y`` rectangle turned by yaw."""
+    c, s = abs(math.cos(yaw_rad)), abs(math.sin(yaw_rad))
+    return (c * half_x + s * half_y, s * half_x + c * half_y)
+
+
 class BoxSpec(BaseModel):
-    """The target box: its ``color``, ``shape`` and the (x, y) of its centre. Boxes stand axis-aligned.
+    """The target box: its ``color``, ``shape``, the (x, y) of its centre and ``yaw_rad``, its turn about z
+    (-pi..pi; 0 = the walls parallel to the base axes, the long side of the cardboard box along x).
 
     The cardboard box always looks like cardboard (its ``color`` is recorded but not shown)."""
 
@@ -158,11 +172,26 @@ class BoxSpec(BaseModel):
     color: BoxColor
     shape: BoxShape
     position_m: tuple[float, float]
+    yaw_rad: float = Field(default=0.0, ge=-math.pi, le=math.pi)
 
     @property
     def geometry(self) -> BoxGeometry:
         """The size of this box's shape."""
         return BOX_GEOMETRY[self.shape]
+
+    def local(self, x: float, y: float) -> tuple[float, float]:
+        """The table point (x, y) (base frame, m) in the box's own frame: from its centre, along its walls."""
+        dx, dy = x - self.position_m[0], y - self.position_m[1]
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return (c * dx + s * dy, -s * dx + c * dy)
+
+    def covers(self, x: float, y: float, margin_m: float = 0.0) -> bool:
+        """Whether the table point (x, y) (m) lies on the box's footprint grown by ``margin_m``."""
+        return self.geometry.covers(*self.local(x, y), margin_m=margin_m)
+
+    def holds(self, x: float, y: float, margin_m: float = 0.0) -> bool:
+        """Whether the table point (x, y) (m) lies inside the box's walls, at least ``margin_m`` from them."""
+        return self.geometry.inside(*self.local(x, y), margin_m=margin_m)
 
     @property
     def name(self) -> str:
@@ -172,8 +201,110 @@ class BoxSpec(BaseModel):
     @model_validator(mode="after")
     def _check(self) -> Self:
         hx, hy = self.geometry.half_outer_m
+        if not self.geometry.round:
+            hx, hy = _yawed_half_extent(hx, hy, self.yaw_rad)
         _check_on_table(f"{self.color} {self.shape} box", *self.position_m, hx, hy)
         return self
+
+
+@dataclass(frozen=True)
+class DistractorGeometry:
+    """Size of one distractor kind (m): a cylinder of ``radius_m`` (``half_y_m`` unused) or a box of half
+    extents ``radius_m`` x ``half_y_m`` in x and y, both ``height_m`` tall, and its mass (kg)."""
+
+    radius_m: float
+    half_y_m: float
+    height_m: float
+    mass_kg: float
+    cylinder: bool
+
+    @property
+    def footprint_radius_m(self) -> float:
+        """The radius of the smallest circle about its centre that covers its footprint, at any yaw."""
+        return self.radius_m if self.cylinder else math.hypot(self.radius_m, self.half_y_m)
+
+
+DISTRACTOR_GEOMETRY: dict[DistractorKind, DistractorGeometry] = {
+    "can": DistractorGeometry(radius_m=0.03, half_y_m=0.03, height_m=0.08, mass_kg=0.15, cylinder=True),
+    "puck": DistractorGeometry(radius_m=0.04, half_y_m=0.04, height_m=0.024, mass_kg=0.1, cylinder=True),
+    "bar": DistractorGeometry(radius_m=0.07, half_y_m=0.02, height_m=0.04, mass_kg=0.1, cylinder=False),
+}
+#: the most distractors one scene may hold; the twin has this many bodies of each kind
+MAX_DISTRACTORS = 3
+#: a distractor's footprint keeps at least this far from every cube's centre (m): the open fingers reach 4 cm
+#: either side of the TCP and the hand's housing 4.5 cm, so a grasp from straight above never touches one
+DISTRACTOR_CLEARANCE_M = 0.065
+#: ... and this far from the box's footprint and from each other (m)
+DISTRACTOR_GAP_M = 0.02
+
+
+class DistractorSpec(BaseModel):
+    """One object that is not part of the task, standing on the table: its ``kind`` (a can, a puck, a bar),
+    ``color``, the (x, y) of its centre (m) and ``yaw_rad`` about z."""
+
+    model_config = _MODEL
+
+    kind: DistractorKind
+    color: DistractorColor
+    position_m: tuple[float, float]
+    yaw_rad: float = 0.0
+
+    @property
+    def geometry(self) -> DistractorGeometry:
+        """The size of this kind."""
+        return DISTRACTOR_GEOMETRY[self.kind]
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        r = self.geometry.footprint_radius_m
+        _check_on_table(f"{self.color} {self.kind}", *self.position_m, r, r)
+        return self
+
+
+def distractor_conflict(
+    spec: DistractorSpec, cubes: Sequence[CubeSpec], box: BoxSpec, others: Sequence[DistractorSpec]
+) -> str | None:
+    """Why ``spec`` cannot stand there (too near a cube, on the box, on another distractor), or None."""
+    r = spec.geometry.footprint_radius_m
+    for cube in cubes:
+        gap = math.dist(spec.position_m, cube.position_m) - r
+        if gap < DISTRACTOR_CLEARANCE_M:
+            return (
+                f"the {spec.color} {spec.kind} at ({spec.position_m[0]:.3f}, {spec.position_m[1]:.3f}) m is "
+                f"{gap:.3f} m from the {cube.color} cube's centre, need {DISTRACTOR_CLEARANCE_M:.3f} m"
+            )
+    if box.covers(*spec.position_m, margin_m=r + DISTRACTOR_GAP_M):
+        return f"the {spec.color} {spec.kind} at ({spec.position_m[0]:.3f}, {spec.position_m[1]:.3f}) m is on the box"
+    for other in others:
+        gap = math.dist(spec.position_m, other.position_m) - r - other.geometry.footprint_radius_m
+        if gap < DISTRACTOR_GAP_M:
+            return f"the {spec.color} {spec.kind} and the {other.color} {other.kind} overlap"
+    return None
+
+
+def place_distractors(
+    rng: np.random.Generator, count: int, cubes: Sequence[CubeSpec], box: BoxSpec, tries: int = 200
+) -> tuple[DistractorSpec, ...]:
+    """Up to ``count`` (at most :data:`MAX_DISTRACTORS`) distractors drawn with ``rng``: kind and colour
+    uniform, position uniform over the cube area grown by 5 cm, any yaw, rejected while they conflict
+    (:func:`distractor_conflict`). Fewer come back when ``tries`` draws do not find room. Deterministic in
+    ``rng``."""
+    (x0, x1), (y0, y1) = CUBE_AREA_M
+    placed: list[DistractorSpec] = []
+    for _ in range(tries):
+        if len(placed) >= min(count, MAX_DISTRACTORS):
+            break
+        kind = DISTRACTOR_KINDS[int(rng.integers(len(DISTRACTOR_KINDS)))]
+        color = DISTRACTOR_COLORS[int(rng.integers(len(DISTRACTOR_COLORS)))]
+        x, y = float(rng.uniform(x0 - 0.05, x1 + 0.05)), float(rng.uniform(y0 - 0.05, y1 + 0.05))
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        try:
+            spec = DistractorSpec(kind=kind, color=color, position_m=(x, y), yaw_rad=yaw)
+        except ValueError:
+            continue
+        if distractor_conflict(spec, cubes, box, placed) is None:
+            placed.append(spec)
+    return tuple(placed)
 
 
 #: the most injected grasp slips a scenario may ask for
@@ -210,7 +341,9 @@ class Scenario(BaseModel):
 
     ``grasp_slips``: the twin's grip holds far more than a cube weighs, so a cube never drops by itself; this
     many times in the episode, a cube lifted 5 cm clear of the table slips out of the fingers (their friction
-    vanishes for a moment), so demonstrations include recoveries. ``appearance``: the visual randomisation."""
+    vanishes for a moment), so demonstrations include recoveries. ``appearance``: the visual randomisation.
+    ``distractors``: objects that are not part of the task (at most :data:`MAX_DISTRACTORS`, clear of the
+    cubes and the box)."""
 
     model_config = _MODEL
 
@@ -220,6 +353,7 @@ class Scenario(BaseModel):
     seed: int | None = None
     grasp_slips: int = Field(default=0, ge=0, le=MAX_GRASP_SLIPS)
     appearance: Appearance = Appearance()
+    distractors: tuple[DistractorSpec, ...] = Field(default=(), max_length=MAX_DISTRACTORS)
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -242,12 +376,16 @@ class Scenario(BaseModel):
                     )
         bx, by = self.box.position_m
         for cube in self.cubes:
-            dx, dy = cube.position_m[0] - bx, cube.position_m[1] - by
-            if self.box.geometry.covers(dx, dy, margin_m=MIN_CUBE_SPACING_M / 2):
+            if self.box.covers(*cube.position_m, margin_m=MIN_CUBE_SPACING_M / 2):
                 raise ValueError(
                     f"cube {cube.color} at ({cube.position_m[0]:.3f}, {cube.position_m[1]:.3f}) m overlaps "
                     f"the {self.box.shape} box at ({bx:.3f}, {by:.3f}) m"
                 )
+        for i, distractor in enumerate(self.distractors):
+            if (
+                why := distractor_conflict(distractor, self.cubes, self.box, self.distractors[:i])
+            ) is not None:
+                raise ValueError(why)
         return self
 
     def prompt(self, cube_color: str | None = "first") -> str:
@@ -284,6 +422,8 @@ class Scenario(BaseModel):
         box_color: BoxColor | None = None,
         box_shape: BoxShape | None = None,
         start_jitter_rad: float = 0.1,
+        box_yaw_rad: float = 0.0,
+        n_distractors: int = 0,
     ) -> Scenario:
         """A scenario drawn from ``seed`` alone (``numpy.random.default_rng(seed)``): same seed, same scenario.
 
@@ -291,6 +431,9 @@ class Scenario(BaseModel):
           exactly ``n_cubes`` colours to get those, in that order.
         - ``box_color`` / ``box_shape``: fixed if given, else drawn.
         - ``start_jitter_rad``: each start joint is the default plus a uniform draw in +-this.
+        - ``box_yaw_rad``: the box's yaw is drawn in +-this (0: axis-aligned, and no draw is made, so a seed's
+          scene is the one it was before yaw existed).
+        - ``n_distractors``: that many distractors (:func:`place_distractors`; fewer if no room), drawn last.
 
         Raises ``ValueError`` for ``n_cubes`` outside 1..5 or too few colours.
         """
@@ -310,10 +453,12 @@ class Scenario(BaseModel):
         xs, ys = BOX_ZONE_CENTRES_M
         zone = int(rng.integers(9))
         jitter = rng.uniform(-0.03, 0.03, size=2)
+        box_yaw = float(rng.uniform(-box_yaw_rad, box_yaw_rad)) if box_yaw_rad > 0.0 else 0.0
         box = BoxSpec(
             color=color,
             shape=shape,
             position_m=(xs[zone // 3] + float(jitter[0]), ys[zone % 3] + float(jitter[1])),
+            yaw_rad=box_yaw,
         )
         (x0, x1), (y0, y1) = CUBE_AREA_M
         grid_x = np.linspace(x0, x1, CUBE_GRID)
@@ -325,8 +470,7 @@ class Scenario(BaseModel):
             offset = rng.uniform(-0.015, 0.015, size=2)
             x = float(grid_x[cell // CUBE_GRID] + offset[0])
             y = float(grid_y[cell % CUBE_GRID] + offset[1])
-            dx, dy = x - box.position_m[0], y - box.position_m[1]
-            if box.geometry.covers(dx, dy, margin_m=MIN_CUBE_SPACING_M / 2 + 0.01):
+            if box.covers(x, y, margin_m=MIN_CUBE_SPACING_M / 2 + 0.01):
                 continue
             yaw = float(rng.uniform(-math.pi / 4, math.pi / 4))
             cubes.append(CubeSpec(color=colors[len(cubes)], position_m=(x, y), yaw_rad=yaw))
@@ -335,7 +479,8 @@ class Scenario(BaseModel):
             float(np.clip(q + j, lo, hi))
             for q, j, (lo, hi) in zip(DEFAULT_START_JOINTS_RAD, jitter_q, JOINT_RANGES_RAD, strict=True)
         )
-        return cls(cubes=tuple(cubes), box=box, start_joints_rad=start, seed=seed)
+        distractors = place_distractors(rng, n_distractors, cubes, box) if n_distractors > 0 else ()
+        return cls(cubes=tuple(cubes), box=box, start_joints_rad=start, seed=seed, distractors=distractors)
 
 
 #: bound on the start-pose jitter a random draw may ask for (rad per joint)
@@ -347,7 +492,8 @@ class RandomScenario(BaseModel):
 
     ``cube_colors`` (1-5 distinct colours) restricts the cube colours drawn; ``box_color`` / ``box_shape`` fix
     the box; ``start_jitter_rad`` is the uniform jitter of each start joint, at most
-    :data:`MAX_START_JITTER_RAD`."""
+    :data:`MAX_START_JITTER_RAD`; ``box_yaw_rad`` bounds the box's drawn yaw; ``n_distractors`` distractors
+    are added."""
 
     model_config = _MODEL
 
@@ -357,6 +503,8 @@ class RandomScenario(BaseModel):
     box_color: BoxColor | None = None
     box_shape: BoxShape | None = None
     start_jitter_rad: float = Field(default=0.1, ge=0.0, le=MAX_START_JITTER_RAD)
+    box_yaw_rad: float = Field(default=0.0, ge=0.0, le=math.pi)
+    n_distractors: int = Field(default=0, ge=0, le=MAX_DISTRACTORS)
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -378,6 +526,8 @@ class RandomScenario(BaseModel):
             box_color=self.box_color,
             box_shape=self.box_shape,
             start_jitter_rad=self.start_jitter_rad,
+            box_yaw_rad=self.box_yaw_rad,
+            n_distractors=self.n_distractors,
         )
 
 

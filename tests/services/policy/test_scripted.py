@@ -128,9 +128,10 @@ def test_the_runner_is_registered() -> None:
         ScriptedConfig(p_gain_per_s=40.0)
 
 
-def run_episode(scenario: Scenario, limit_s: float = 40.0) -> tuple[bool, bool, float]:
+def run_episode(scenario: Scenario, limit_s: float = 40.0) -> tuple[bool, bool, float, float]:
     """The real twin, control loop and executor, with the runner asked for a chunk whenever the executor needs
-    one: (grasped at some point, in the box at the end, simulated seconds)."""
+    one: (grasped at some point, in the box at the end, simulated seconds, how far the distractors moved at most
+    (m))."""
     config = ScriptedConfig()
     runner = make_runner(config)
     runner.load()
@@ -166,7 +167,12 @@ def run_episode(scenario: Scenario, limit_s: float = 40.0) -> tuple[bool, bool, 
             if done_at is None and runner.info()["phase"] == "done":
                 done_at = now
         assert all(t.mode.value != "estop" for t in ticks) and backend.sim.warnings() == {}
-        return grasped, backend.task_status(color)[1], (now - S) / S
+        poses = backend.object_poses()
+        moved = [
+            float(np.linalg.norm(poses[f"distractor_{i}"][0][:2] - np.array(d.position_m)))
+            for i, d in enumerate(scenario.distractors)
+        ]
+        return grasped, backend.task_status(color)[1], (now - S) / S, max(moved, default=0.0)
     finally:
         backend.close()
 
@@ -178,11 +184,14 @@ def run_episode(scenario: Scenario, limit_s: float = 40.0) -> tuple[bool, bool, 
         Scenario.random(1),  # cube near the base, turned by 43 deg
         Scenario.random(7, n_cubes=3),
         Scenario.random(11, n_cubes=5, box_shape="round"),
+        # the box turned by -40 deg; a can, a puck and a bar, one of them under the path from the cube to the box
+        Scenario.random(20, n_cubes=2, box_shape="cardboard", box_yaw_rad=0.8, n_distractors=3),
     ],
-    ids=["default", "random-1", "random-3-cubes", "random-5-cubes-round"],
+    ids=["default", "random-1", "random-3-cubes", "random-5-cubes-round", "turned-box-3-distractors"],
 )
 def test_the_scripted_expert_solves_the_twin_pick_and_place(scenario: Scenario) -> None:
-    grasped, in_box, seconds = run_episode(scenario)
+    grasped, in_box, seconds, moved_m = run_episode(scenario)
     assert grasped, "the cube was never grasped"
     assert in_box, f"the cube is not in the box after {seconds:.1f} s"
     assert seconds < 25.0
+    assert moved_m < 0.005, f"a distractor was pushed {moved_m * 100:.1f} cm"

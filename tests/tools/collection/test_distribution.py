@@ -3,12 +3,13 @@ covered as the distribution says, recoveries carried into the scenes, bad distri
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from vlacell.contracts.scenario import CUBE_AREA_M, CUBE_GRID, grid_point
+from vlacell.contracts.scenario import CUBE_AREA_M, CUBE_GRID, DISTRACTOR_CLEARANCE_M, grid_point
 from vlacell.tools.collection.distribution import (
     Distribution,
     DistributionError,
@@ -70,14 +71,61 @@ def test_visual_randomisation_goes_into_the_scenes_when_asked() -> None:
     )
 
 
+def test_a_plan_drawn_before_yaw_and_distractors_existed_is_drawn_the_same() -> None:
+    """Options at 0 draw nothing: a collection made earlier resumes on the same plan (pinned episode 3 of seed
+    1, drawn before box yaw and distractors were added)."""
+    variant = draw_plan(load_distribution("reference"), 50, 1)["tests"][0]["variants"][3]
+    assert variant["box"] == {
+        "at": [0.8201061641791171, 0.0038647833398254908],
+        "color": "blue",
+        "shape": "square",
+    }
+    assert variant["trials"][0]["at"] == [[0.5082402644161643, -0.14326357213253277, 5.942385727923522]]
+    assert "distractors" not in variant["trials"][0]
+
+
+def test_the_varied_distribution_turns_the_box_and_adds_distractors_clear_of_the_cubes() -> None:
+    suite = plan(load_distribution("varied"), 60, seed=2)
+    yaws = [t.scenario.box.yaw_rad for t in suite.trials]
+    assert max(abs(y) for y in yaws) <= math.radians(45.0) + 1e-9
+    assert len({round(y, 6) for y in yaws}) == 60, "every episode turns the box its own way"
+    counts = Counter(len(t.scenario.distractors) for t in suite.trials)
+    assert set(counts) <= {0, 1, 2, 3} and counts[3] > 5 and counts[0] > 5
+    kinds = {d.kind for t in suite.trials for d in t.scenario.distractors}
+    assert kinds == {"can", "puck", "bar"}
+    assert {t.scenario.box.shape for t in suite.trials} == {"square", "round", "cardboard"}
+    for trial in suite.trials:  # the scenes were validated on expansion; check the clearance directly too
+        for d in trial.scenario.distractors:
+            for cube in trial.scenario.cubes:
+                edge = math.dist(d.position_m, cube.position_m) - d.geometry.footprint_radius_m
+                assert edge >= DISTRACTOR_CLEARANCE_M
+            assert not trial.scenario.box.covers(*d.position_m, margin_m=d.geometry.footprint_radius_m)
+        for cube in trial.scenario.cubes:
+            assert not trial.scenario.box.covers(*cube.position_m)
+    plain = plan(load_distribution("reference"), 10).trials
+    assert all(t.scenario.box.yaw_rad == 0.0 and not t.scenario.distractors for t in plain), (
+        "positive control"
+    )
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
         ({"single": 0.0, "other_colour": 0.0, "several": 0.0}, "must be positive"),
         ({"box_zones": [0, 10]}, "box zones are 1-9"),
         ({"recovery": 1.5}, "less than or equal to 1"),
+        ({"distractors": [2, 1]}, "fewest, most"),
+        ({"distractors": [0, 4]}, "most <= 3"),
+        ({"box_yaw_deg": 120}, "less than or equal to 90"),
     ],
-    ids=["no-kind", "bad-zone", "bad-fraction"],
+    ids=[
+        "no-kind",
+        "bad-zone",
+        "bad-fraction",
+        "distractors-reversed",
+        "too-many-distractors",
+        "yaw-too-large",
+    ],
 )
 def test_bad_distributions_are_refused_with_the_reason(
     tmp_path: Path, change: dict[str, object], message: str

@@ -120,15 +120,32 @@ def test_the_file_as_shipped_loads(tmp_path: Path) -> None:
         ({"variant.box": {"zone": 10}}, r"tests\.0\.variants\.0\.box\.zone"),
         ({"test.score": "vibes"}, "score"),
         ({"suite.time_limit_s": -1}, "time_limit_s"),
+        ({"trial.distractors": [{"kind": "can", "color": "red", "at": [0.45, 0.0, 0.0]}]},
+         "T1/box zone 1/01: .*from the green cube's centre"),
     ],
     ids=["off-table", "in-the-box", "positions-vs-cubes", "unknown-start", "target-absent", "zone-10",
-         "unknown-score", "negative-limit"],
+         "unknown-score", "negative-limit", "distractor-at-the-cube"],
 )  # fmt: skip
 def test_a_broken_suite_is_refused_with_the_reason(
     tmp_path: Path, mutate: dict[str, object], message: str
 ) -> None:
     with pytest.raises(SuiteError, match=message):
         load_suite(str(_write(tmp_path, mutate)))
+
+
+def test_a_trial_can_turn_the_box_and_add_distractors(tmp_path: Path) -> None:
+    suite = load_suite("smoke")
+    trial0 = suite.trials[0]  # the green cube at (0.40, 0.00) m, the box in zone 1 (0.42, 0.38) m
+    far = (0.40, -0.20)
+    mutate = {
+        "variant.box": {"zone": 1, "yaw_deg": 30.0},
+        "trial.distractors": [{"kind": "bar", "color": "purple", "at": [far[0], far[1], 45.0]}],
+    }
+    scene = load_suite(str(_write(tmp_path, mutate))).trials[0].scenario
+    assert scene.box.yaw_rad == pytest.approx(math.radians(30.0))
+    assert [(d.kind, d.color, d.position_m) for d in scene.distractors] == [("bar", "purple", far)]
+    assert scene.distractors[0].yaw_rad == pytest.approx(math.pi / 4)
+    assert trial0.scenario.box.yaw_rad == 0.0 and trial0.scenario.distractors == (), "positive control"
 
 
 def test_missing_and_unreadable_suites_are_clear_errors(tmp_path: Path) -> None:

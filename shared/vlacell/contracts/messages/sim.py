@@ -20,7 +20,9 @@ class ObjectPose(BaseModel):
     model_config = MessageConfig.config
 
     name: str = Field(min_length=1, max_length=64)
-    kind: str = Field(description="cube or box")
+    kind: str = Field(
+        description="cube, box or distractor (the distractor's shape is its kind: can, puck, bar)"
+    )
     color: str
     shape: str = ""
     position_m: Vec3

@@ -1,5 +1,6 @@
 """The twin's simulation: resets without warnings, twist tracking, a scripted pick-and-place, camera frames,
-injected grasp slips, visual randomisation, and the policy state's quaternion continuity through a grasp."""
+injected grasp slips, visual randomisation, a turned box and distractor objects, and the policy state's
+quaternion continuity through a grasp."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import pytest
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from vlacell.contracts.scenario import Appearance, Scenario
+from vlacell.contracts.scenario import Appearance, BoxSpec, CubeSpec, DistractorSpec, Scenario
 from vlacell.contracts.state import StateConvention, orientation
 from vlacell.robot.backends.base import BackendState
 from vlacell.robot.kinematics import canonical_quat
@@ -96,8 +97,9 @@ class Scripted:
         Scenario.random(0, n_cubes=5),
         Scenario.random(1, n_cubes=3, box_shape="round"),
         Scenario.random(2, n_cubes=2, box_shape="cardboard"),
+        Scenario.random(3, n_cubes=2, box_shape="cardboard", box_yaw_rad=1.2, n_distractors=3),
     ],
-    ids=["default", "random-5", "random-round", "random-cardboard"],
+    ids=["default", "random-5", "random-round", "random-cardboard", "turned-box-distractors"],
 )
 def test_scenarios_run_one_second_without_mujoco_warnings(shared_sim: TwinSim, scenario: Scenario) -> None:
     shared_sim.reset(scenario)
@@ -105,11 +107,17 @@ def test_scenarios_run_one_second_without_mujoco_warnings(shared_sim: TwinSim, s
     assert shared_sim.warnings() == {}
     assert shared_sim.time_s == pytest.approx(1.0)
     poses = shared_sim.object_poses()
-    assert set(poses) == {f"cube_{c.color}" for c in scenario.cubes} | {"box"}
+    distractors = {f"distractor_{i}" for i in range(len(scenario.distractors))}
+    assert set(poses) == {f"cube_{c.color}" for c in scenario.cubes} | {"box"} | distractors
     for cube in scenario.cubes:  # the cubes lie still where the scenario put them
         position, _ = poses[f"cube_{cube.color}"]
         np.testing.assert_allclose(position, (*cube.position_m, 0.02), atol=5e-4)
+    for i, d in enumerate(scenario.distractors):  # ... and so do the distractors, upright
+        position, quat = poses[f"distractor_{i}"]
+        np.testing.assert_allclose(position, (*d.position_m, d.geometry.height_m / 2), atol=1e-3)
+        assert abs(quat[2]) == pytest.approx(abs(math.sin(d.yaw_rad / 2)), abs=1e-3)
     np.testing.assert_allclose(poses["box"][0], (*scenario.box.position_m, 0.0))
+    assert poses["box"][1][2] == pytest.approx(math.sin(scenario.box.yaw_rad / 2), abs=1e-9)
 
 
 def test_reset_state(sim: TwinSim) -> None:
@@ -201,6 +209,46 @@ def test_a_scripted_pick_and_place(sim: TwinSim) -> None:
     ctl.go((bx, by, 0.25), 0.0, 0.025)
     assert sim.task_status("green") == (False, True)
     assert sim.warnings() == {}
+
+
+@pytest.mark.parametrize(
+    ("yaw_rad", "in_box"), [(math.pi / 2, True), (0.0, False)], ids=["turned", "positive-control"]
+)
+def test_a_cube_let_go_inside_a_turned_box_counts_in_the_box_s_own_frame(
+    shared_sim: TwinSim, yaw_rad: float, in_box: bool
+) -> None:
+    """Dropped 8 cm from the cardboard box's centre along y: inside it turned a quarter (its long side along y,
+    0.104 m inside), on or beyond the wall axis-aligned (0.074 m inside along y)."""
+    box = BoxSpec(color="blue", shape="cardboard", position_m=(0.62, 0.30), yaw_rad=yaw_rad)
+    shared_sim.reset(Scenario(cubes=(CubeSpec(color="green", position_m=(0.60, 0.0)),), box=box))
+    ctl = Scripted(shared_sim)
+    _grasp_and_lift(shared_sim, ctl, 0.20)
+    bx, by = box.position_m
+    ctl.go((bx, by + 0.08, 0.20), 0.0, 0.0)
+    ctl.go((bx, by + 0.08, 0.12), 0.0, 0.0)
+    run(shared_sim, 1.5, gripper=0.025)
+    ctl.go((bx, by + 0.08, 0.25), 0.0, 0.025)
+    run(shared_sim, 0.5)
+    assert shared_sim.task_status("green") == (False, in_box)
+
+
+def _red_pixels(frame: NDArray[np.uint8]) -> int:
+    r, g, b = (frame[..., k].astype(np.int16) for k in range(3))
+    return int(np.count_nonzero((r > 150) & (g < 60) & (b < 60)))
+
+
+def test_distractors_show_in_the_cameras_and_are_parked_when_the_next_scene_has_none(
+    shared_sim: TwinSim,
+) -> None:
+    can = DistractorSpec(kind="can", color="red", position_m=(0.45, -0.25))
+    plain = Scenario.default()
+    shared_sim.reset(plain.model_copy(update={"distractors": (can,)}))
+    assert _red_pixels(shared_sim.render("top")) > 50, "the red can is in view"
+    shared_sim.reset(plain)
+    assert _red_pixels(shared_sim.render("top")) == 0, "parked out of view (nothing else in the cell is red)"
+    assert set(shared_sim.object_poses()) == {"cube_green", "box"}
+    run(shared_sim, 0.5)
+    assert shared_sim.warnings() == {}
 
 
 def test_cameras_give_frames_of_the_configured_size_that_change_when_the_arm_moves() -> None:

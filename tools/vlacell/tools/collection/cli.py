@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     parser.add_argument("--episodes", type=int, required=True, help="how many demonstrations")
     parser.add_argument(
-        "--distribution", default="reference", help="reference, or a distribution file (YAML)"
+        "--distribution", default="reference", help="reference, varied, or a distribution file (YAML)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the plan (scenes, starts, slips)")
     parser.add_argument("--out", type=Path, default=Path("vlacell-demos"))

@@ -11,8 +11,9 @@ The reference distribution mirrors the reference's own dataset: cubes on the 5 x
 every 25 episodes cover all 25 cells, in a seeded order), the box in one of several zones for each cube
 position, mostly a green cube and the blue square box, some episodes with several cubes of other colours and
 the colour in the prompt, a little start-pose jitter, and recovery episodes in which the cube slips out of the
-gripper once and the expert picks it again. Visual randomisation (light, table colour, camera position) is an
-option, off in the reference distribution. Pure: the same (distribution, seed, count) gives the same plan.
+gripper once and the expert picks it again. Visual randomisation (light, table colour, camera position), a turned
+box and distractor objects are options, off in the reference distribution and on in ``varied`` (which also
+varies the box's colour and shape). Pure: the same (distribution, seed, count) gives the same plan.
 """
 
 from __future__ import annotations
@@ -27,22 +28,25 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from vlacell.contracts.scenario import (
-    BOX_GEOMETRY,
     BOX_ZONES_M,
     CUBE_COLORS,
     CUBE_GRID,
     DEFAULT_START_JOINTS_RAD,
+    MAX_DISTRACTORS,
     MIN_CUBE_SPACING_M,
     BoxColor,
     BoxShape,
+    BoxSpec,
     CubeColor,
+    CubeSpec,
     grid_point,
+    place_distractors,
 )
 from vlacell.contracts.ur10e import JOINT_RANGES_RAD
 
 _MODEL = ConfigDict(extra="forbid", frozen=True)
 #: the distributions shipped with vlacell (``--distribution NAME``)
-SHIPPED = ("reference",)
+SHIPPED = ("reference", "varied")
 
 
 class DistributionError(ValueError):
@@ -77,7 +81,12 @@ class Distribution(BaseModel):
       ``box_jitter_m`` / ``cube_jitter_m``: uniform offsets of the box and of each cube; ``cube_yaw_deg``: cube
       yaw drawn in +-this; ``start_jitter_rad``: per start joint.
     - ``box_colors`` / ``box_shapes``: weights; the reference trained on the blue square box only.
+    - ``box_yaw_deg``: the box's yaw drawn in +-this (0: axis-aligned, and no draw is made).
+    - ``distractors``: (fewest, most) distractor objects per episode, the count uniform in between (fewer
+      when no room is found); (0, 0): none, and no draw is made.
     - ``appearance``: visual randomisation (None: the cell as built).
+
+    Options at 0 draw nothing, so a plan drawn before an option existed is drawn the same today.
     """
 
     model_config = _MODEL
@@ -96,12 +105,19 @@ class Distribution(BaseModel):
     box_colors: dict[BoxColor, float] = Field(default_factory=_blue, min_length=1)
     box_shapes: dict[BoxShape, float] = Field(default_factory=_square, min_length=1)
     time_limit_s: float = Field(default=40.0, gt=0.0, le=600.0)
+    box_yaw_deg: float = Field(default=0.0, ge=0.0, le=90.0)
+    distractors: tuple[int, int] = (0, 0)
     appearance: AppearanceRange | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Self:
         if self.single + self.other_colour + self.several <= 0.0:
             raise ValueError("single + other_colour + several must be positive")
+        low, high = self.distractors
+        if not 0 <= low <= high <= MAX_DISTRACTORS:
+            raise ValueError(
+                f"distractors must be (fewest, most) with 0 <= fewest <= most <= {MAX_DISTRACTORS}"
+            )
         if bad := [z for z in self.box_zones if z not in BOX_ZONES_M]:
             raise ValueError(f"box zones are 1-9, got {bad}")
         return self
@@ -139,10 +155,9 @@ def _weighted(rng: np.random.Generator, weights: dict[Any, float]) -> Any:
     return keys[int(rng.choice(len(keys), p=p / p.sum()))]
 
 
-def _clear_of_box(x: float, y: float, box_xy: tuple[float, float], shape: BoxShape) -> bool:
-    return not BOX_GEOMETRY[shape].covers(
-        x - box_xy[0], y - box_xy[1], margin_m=MIN_CUBE_SPACING_M / 2 + 0.01
-    )
+def _clear_of_box(x: float, y: float, box_xy: tuple[float, float], shape: BoxShape, yaw_rad: float) -> bool:
+    box = BoxSpec(color="blue", shape=shape, position_m=box_xy, yaw_rad=yaw_rad)
+    return not box.covers(x, y, margin_m=MIN_CUBE_SPACING_M / 2 + 0.01)
 
 
 def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dict[str, Any], list[float]]:
@@ -153,6 +168,9 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
     color: BoxColor = _weighted(rng, dist.box_colors)
     shape: BoxShape = _weighted(rng, dist.box_shapes)
     n_cubes = int(rng.integers(2, dist.max_cubes + 1)) if kind == "several" else 1
+    box_yaw = (
+        math.radians(float(rng.uniform(-dist.box_yaw_deg, dist.box_yaw_deg))) if dist.box_yaw_deg else 0.0
+    )
     if kind == "single":
         colours: list[CubeColor] = ["green"]
     elif kind == "colour":
@@ -165,7 +183,7 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
         gx + float(rng.uniform(-1, 1)) * dist.cube_jitter_m,
         gy + float(rng.uniform(-1, 1)) * dist.cube_jitter_m,
     )
-    zones = [z for z in dist.box_zones if _clear_of_box(*first, BOX_ZONES_M[z], shape)]
+    zones = [z for z in dist.box_zones if _clear_of_box(*first, BOX_ZONES_M[z], shape, box_yaw)]
     if not zones:
         raise DistributionError(f"episode {k}: no box zone of {list(dist.box_zones)} is clear of the cube")
     zone = zones[int(rng.integers(len(zones)))]
@@ -174,7 +192,7 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
         zx + float(rng.uniform(-1, 1)) * dist.box_jitter_m,
         zy + float(rng.uniform(-1, 1)) * dist.box_jitter_m,
     )
-    if not _clear_of_box(*first, box_xy, shape):
+    if not _clear_of_box(*first, box_xy, shape, box_yaw):
         box_xy = (zx, zy)
     yaw = dist.cube_yaw_deg
     positions = [(*first, float(rng.uniform(-yaw, yaw)))]
@@ -183,7 +201,7 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
             break
         x, y = grid_point(*divmod(int(cell2), CUBE_GRID))
         if all(math.dist((x, y), p[:2]) >= MIN_CUBE_SPACING_M + 0.02 for p in positions) and _clear_of_box(
-            x, y, box_xy, shape
+            x, y, box_xy, shape, box_yaw
         ):
             positions.append((x, y, float(rng.uniform(-yaw, yaw))))
     if len(positions) < n_cubes:
@@ -200,9 +218,12 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
             "camera_shift_m": [float(c) for c in rng.uniform(-1, 1, 3) * look.camera_shift_m],
         }
     slips = 1 if rng.random() < dist.recovery else 0
+    box: dict[str, Any] = {"at": list(box_xy), "color": color, "shape": shape}
+    if box_yaw:
+        box["yaw_deg"] = math.degrees(box_yaw)
     variant = {
         "name": f"{k:05d}",
-        "box": {"at": list(box_xy), "color": color, "shape": shape},
+        "box": box,
         "cubes": colours,
         "target": target,
         "start": f"e{k:05d}",
@@ -215,6 +236,16 @@ def _episode(dist: Distribution, seed: int, k: int, cell: int) -> tuple[str, dic
         float(np.clip(q + j, lo, hi))
         for q, j, (lo, hi) in zip(DEFAULT_START_JOINTS_RAD, jitter, JOINT_RANGES_RAD, strict=True)
     ]
+    if dist.distractors[1] > 0:
+        count = int(rng.integers(dist.distractors[0], dist.distractors[1] + 1))
+        cubes = [
+            CubeSpec(color=c, position_m=(x, y)) for c, (x, y, _) in zip(colours, positions, strict=False)
+        ]
+        spec = BoxSpec(color=color, shape=shape, position_m=box_xy, yaw_rad=box_yaw)
+        trial["distractors"] = [
+            {"kind": d.kind, "color": d.color, "at": [*d.position_m, math.degrees(d.yaw_rad)]}
+            for d in place_distractors(rng, count, cubes, spec)
+        ]
     return ("recovery" if slips else kind), variant, start
 
 

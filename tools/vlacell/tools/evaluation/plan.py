@@ -3,7 +3,8 @@
 A suite file (``suites/paper.yaml``, ``suites/smoke.yaml`` in this package, or any file of the same layout)
 holds tests (T1...), each with variants (one row of the report: "box zone 7", "yellow cube"), each with trials
 (one episode each). A variant gives the defaults of its trials (box, cube colours, the prompt's target colour,
-the start configuration); a trial gives its cube positions and may override the box and the start. See the
+the start configuration); a trial gives its cube positions and may override the box and the start, and may add
+distractor objects. See the
 header of ``suites/paper.yaml`` for the geometry (grid, zone numbering). :func:`load_suite` parses and validates
 everything up front: a trial whose scene could not be built (off the table, out of reach, overlapping, a box
 outside its zone) is an error naming it, before any cell starts. Pure data: thread-safe.
@@ -29,6 +30,9 @@ from vlacell.contracts.scenario import (
     BoxSpec,
     CubeColor,
     CubeSpec,
+    DistractorColor,
+    DistractorKind,
+    DistractorSpec,
     Scenario,
     zone_centre,
 )
@@ -54,7 +58,8 @@ class Score(StrEnum):
 
 
 class BoxPlacement(BaseModel):
-    """Where and which box: a ``zone`` (1-9), the midpoint ``between`` two zones, or an explicit ``at``."""
+    """Where and which box: a ``zone`` (1-9), the midpoint ``between`` two zones, or an explicit ``at``; its
+    ``yaw_deg`` about z (None = 0: walls along the base axes)."""
 
     model_config = _MODEL
 
@@ -63,6 +68,7 @@ class BoxPlacement(BaseModel):
     at: tuple[float, float] | None = None
     color: BoxColor | None = None
     shape: BoxShape | None = None
+    yaw_deg: float | None = Field(default=None, ge=-180.0, le=180.0)
 
     def merged(self, override: BoxPlacement | None) -> BoxPlacement:
         """This box with ``override``'s given fields on top (a position given replaces the position)."""
@@ -97,8 +103,19 @@ class BoxPlacement(BaseModel):
         return "per trial"
 
 
+class DistractorPlacement(BaseModel):
+    """One distractor of a trial: its ``kind``, ``color`` and ``at`` = [x (m), y (m), yaw (deg)]."""
+
+    model_config = _MODEL
+
+    kind: DistractorKind
+    color: DistractorColor
+    at: tuple[float, float, float]
+
+
 class TrialSpec(BaseModel):
-    """One trial: ``at`` = [x (m), y (m), yaw (deg)] per cube of the variant (its order); optional overrides."""
+    """One trial: ``at`` = [x (m), y (m), yaw (deg)] per cube of the variant (its order); optional overrides
+    and ``distractors`` (objects that are not part of the task)."""
 
     model_config = _MODEL
 
@@ -106,6 +123,7 @@ class TrialSpec(BaseModel):
     box: BoxPlacement | None = None
     start: str | None = None
     appearance: Appearance | None = None
+    distractors: tuple[DistractorPlacement, ...] = ()
 
 
 class VariantSpec(BaseModel):
@@ -228,10 +246,21 @@ def _scene(test: TestSpec, variant: VariantSpec, spec: TrialSpec, starts: dict[s
         raise ValueError(f"unknown box shape {shape!r}")
     return Scenario(
         cubes=cubes,
-        box=BoxSpec(color=box.color or "blue", shape=shape, position_m=centre),
+        box=BoxSpec(
+            color=box.color or "blue",
+            shape=shape,
+            position_m=centre,
+            yaw_rad=math.radians(box.yaw_deg or 0.0),
+        ),
         start_joints_rad=starts[start_name],
         grasp_slips=variant.grasp_slips,
         appearance=spec.appearance or Appearance(),
+        distractors=tuple(
+            DistractorSpec(
+                kind=d.kind, color=d.color, position_m=(d.at[0], d.at[1]), yaw_rad=math.radians(d.at[2])
+            )
+            for d in spec.distractors
+        ),
     )
 
 

@@ -21,7 +21,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 from vlacell.contracts.messages import SceneState, TaskStatus
-from vlacell.contracts.scenario import BOX_GEOMETRY
 from vlacell.tools.evaluation.plan import Score, Trial
 
 #: a pick needs the cube held without a break for this long (s of cell time)
@@ -77,12 +76,12 @@ class TrialWatch:
         if box is None:
             return
         self._box_xy = (box.position_m[0], box.position_m[1])
-        geometry = BOX_GEOMETRY[self.trial.scenario.box.shape]
+        # the box as seen (its planned shape and yaw, at its observed centre)
+        seen = self.trial.scenario.box.model_copy(update={"position_m": self._box_xy})
         for obj in scene.objects:
             if obj.kind != "cube" or obj.color not in self._held_since:
                 continue
-            dx, dy = obj.position_m[0] - box.position_m[0], obj.position_m[1] - box.position_m[1]
-            if geometry.covers(dx, dy, margin_m=FOUND_MARGIN_M):
+            if seen.covers(obj.position_m[0], obj.position_m[1], margin_m=FOUND_MARGIN_M):
                 self.found_box = True
 
     @property

@@ -112,7 +112,7 @@ class MujocoBackend(RobotBackend):
         return self.sim.render(camera)
 
     def object_poses(self) -> dict[str, tuple[Vector, Vector]]:
-        """Poses of the scenario's cubes and box (see :meth:`TwinSim.object_poses`)."""
+        """Poses of the scenario's cubes, box and distractors (see :meth:`TwinSim.object_poses`)."""
         return self.sim.object_poses()
 
     def task_status(self, cube_color: CubeColor) -> tuple[bool, bool]:
@@ -133,6 +133,8 @@ class MujocoBackend(RobotBackend):
             f"cube_{c.color}": ("cube", c.color, "") for c in scenario.cubes
         }
         colors["box"] = ("box", scenario.box.color, scenario.box.shape)
+        for i, distractor in enumerate(scenario.distractors):
+            colors[f"distractor_{i}"] = ("distractor", distractor.color, distractor.kind)
         out = []
         for name, (position, quat) in self.object_poses().items():
             kind, color, shape = colors.get(name, ("object", "", ""))

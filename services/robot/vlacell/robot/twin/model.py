@@ -1,5 +1,6 @@
-"""The twin's MuJoCo model, built in code: a UR10e with a Hand-E-like gripper, a table, five cubes, three boxes
-and three cameras. No network and no files are needed (a local MuJoCo Menagerie checkout is optional).
+"""The twin's MuJoCo model, built in code: a UR10e with a Hand-E-like gripper, a table, five cubes, three boxes,
+distractor objects (:data:`~vlacell.contracts.scenario.MAX_DISTRACTORS` of each kind) and three cameras. No
+network and no files are needed (a local MuJoCo Menagerie checkout is optional).
 
 Frames: the world frame *is* the robot base frame of the UR controller (x forward, z up; the arm's root body
 is turned by pi about z, as in Menagerie, so the zero pose stretches the arm along -x). The table top is z = 0.
@@ -14,9 +15,9 @@ two position servos driven with the same target (kp 1000 N/m, force limit 40 N, 
 with ~20 N); finger pads with priority 1, condim 4, friction 1, solref 0.004 (twice the timestep, as stiff as
 stays stable). The TCP site sits between the pads, 15 mm above the fingertips.
 
-Collision groups: table, floor, cubes and boxes collide with everything (contype 1, conaffinity 3); arm and
-gripper geoms (contype 2, conaffinity 0) collide with those but never with each other. Unused cubes and boxes
-are parked by :mod:`vlacell.robot.twin.sim` below the floor, far away, with collisions off.
+Collision groups: table, floor, cubes, boxes and distractors collide with everything (contype 1, conaffinity 3); arm and
+gripper geoms (contype 2, conaffinity 0) collide with those but never with each other. Unused cubes, boxes and
+distractors are parked by :mod:`vlacell.robot.twin.sim` below the floor, far away, with collisions off.
 
 Build once per process or per sim; the returned ``MjModel`` is not thread-safe (MuJoCo's rule).
 """
@@ -39,9 +40,13 @@ from vlacell.contracts.scenario import (
     BOX_SHAPES,
     CUBE_COLORS,
     CUBE_SIZE_M,
+    DISTRACTOR_GEOMETRY,
+    DISTRACTOR_KINDS,
+    MAX_DISTRACTORS,
     TABLE_X_M,
     TABLE_Y_M,
     BoxShape,
+    DistractorKind,
 )
 from vlacell.contracts.ur10e import JOINT_RANGES_RAD
 
@@ -78,6 +83,17 @@ BOX_RGBA = {
     "black": (0.06, 0.06, 0.07, 1.0),
     "orange": (0.95, 0.50, 0.10, 1.0),
 }
+#: RGBA of each distractor colour
+DISTRACTOR_RGBA = {
+    "red": (0.80, 0.08, 0.08, 1.0),
+    "white": (0.93, 0.93, 0.92, 1.0),
+    "purple": (0.48, 0.18, 0.62, 1.0),
+}
+
+
+def distractor_body(kind: DistractorKind, slot: int) -> str:
+    """The MuJoCo body (and geom, and ``<name>_joint`` free joint) name of distractor ``slot`` of a kind."""
+    return f"distractor_{kind}_{slot}"
 
 
 class TwinModelConfig(BaseModel):
@@ -259,6 +275,23 @@ def _cube_bodies() -> str:
     )
 
 
+def _distractor_bodies() -> str:
+    bodies = []
+    for k, kind in enumerate(DISTRACTOR_KINDS):
+        g = DISTRACTOR_GEOMETRY[kind]
+        size = (
+            f"{g.radius_m} {g.height_m / 2}" if g.cylinder else f"{g.radius_m} {g.half_y_m} {g.height_m / 2}"
+        )
+        shape = "cylinder" if g.cylinder else "box"
+        for slot in range(MAX_DISTRACTORS):
+            name = distractor_body(kind, slot)
+            bodies.append(f"""<body name="{name}" pos="-3.5 {3.0 + 0.3 * (k * MAX_DISTRACTORS + slot)} -2">
+      <freejoint name="{name}_joint"/>
+      <geom name="{name}" class="object" type="{shape}" size="{size}" mass="{g.mass_kg}" rgba="0.8 0.8 0.8 1"/>
+    </body>""")
+    return "\n".join(bodies)
+
+
 def _box_walls(shape: BoxShape) -> list[str]:
     """Geoms of one box relative to its body (origin at the table top under the box centre)."""
     g = BOX_GEOMETRY[shape]
@@ -345,6 +378,7 @@ def _scene_xml(config: TwinModelConfig) -> str:
             fovy="{config.fovy("side")}"/>
     <frame name="arm_mount"/>
     {_cube_bodies()}
+    {_distractor_bodies()}
     {_box_bodies()}
   </worldbody>
 </mujoco>

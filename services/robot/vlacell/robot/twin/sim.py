@@ -32,7 +32,10 @@ from vlacell.contracts.scenario import (
     BOX_SHAPES,
     CUBE_COLORS,
     CUBE_SIZE_M,
+    DISTRACTOR_KINDS,
+    MAX_DISTRACTORS,
     CubeColor,
+    DistractorKind,
     Scenario,
 )
 from vlacell.robot.backends.base import BackendError, BackendState, Vector
@@ -42,6 +45,7 @@ from vlacell.robot.twin import model as tm
 JOINT_SPEED_LIMITS_RADPS = np.radians([120.0, 120.0, 180.0, 180.0, 180.0, 180.0])
 _PARK_CUBE = (-3.0, 3.0, -2.0)
 _PARK_BOX = (-3.0, -3.0, -2.0)
+_PARK_DISTRACTOR = (-3.5, 3.0, -2.0)
 _HALF = CUBE_SIZE_M / 2
 #: an injected slip starts once a held cube's bottom is this far above the table (m) ...
 SLIP_HEIGHT_M = 0.05
@@ -163,6 +167,19 @@ class TwinSim:
         self._cube_dadr = {c: m.jnt_dofadr[m.joint(f"cube_{c}_joint").id] for c in CUBE_COLORS}
         self._box_mocap = {s: m.body_mocapid[m.body(f"box_{s}").id] for s in BOX_SHAPES}
         self._box_geoms = {s: np.flatnonzero(m.geom_bodyid == m.body(f"box_{s}").id) for s in BOX_SHAPES}
+        # per kind, per slot: (body id, geom id, qpos address)
+        self._distractor_slots: dict[DistractorKind, list[tuple[int, int, int]]] = {
+            kind: [
+                (
+                    m.body(tm.distractor_body(kind, slot)).id,
+                    m.geom(tm.distractor_body(kind, slot)).id,
+                    int(m.jnt_qposadr[m.joint(tm.distractor_body(kind, slot) + "_joint").id]),
+                )
+                for slot in range(MAX_DISTRACTORS)
+            ]
+            for kind in DISTRACTOR_KINDS
+        }
+        self._distractor_bodies: list[int] = []
         self._contype = m.geom_contype.copy()
         self._pad_friction = m.geom_friction[list(self._pads), 0].copy()
         self._light = m.light("ceiling").id
@@ -195,8 +212,8 @@ class TwinSim:
         return self._scenario
 
     def reset(self, scenario: Scenario) -> None:
-        """Place the scenario's cubes and box, park the others, set the arm's joints, open the gripper, run
-        ``settle_s`` of physics, then start the clock at 0. Warning counters start from zero."""
+        """Place the scenario's cubes, box and distractors, park the others, set the arm's joints, open the
+        gripper, run ``settle_s`` of physics, then start the clock at 0. Warning counters start from zero."""
         m, d = self.model, self.data
         self._stamp_end_ns = self._epoch_ns + round(d.time * 1e9)
         mujoco.mj_resetData(m, d)
@@ -219,6 +236,8 @@ class TwinSim:
             geoms = self._box_geoms[shape]
             if shape == scenario.box.shape:
                 d.mocap_pos[self._box_mocap[shape]] = (*scenario.box.position_m, 0.0)
+                half_yaw = scenario.box.yaw_rad / 2
+                d.mocap_quat[self._box_mocap[shape]] = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))
                 m.geom_contype[geoms], m.geom_conaffinity[geoms] = (
                     self._contype[geoms],
                     self._conaffinity[geoms],
@@ -228,6 +247,7 @@ class TwinSim:
             else:
                 d.mocap_pos[self._box_mocap[shape]] = (_PARK_BOX[0], _PARK_BOX[1] - 0.5 * i, _PARK_BOX[2])
                 m.geom_contype[geoms] = m.geom_conaffinity[geoms] = 0
+        self._place_distractors(scenario)
         self._apply_appearance(scenario)
         self._end_slip()
         self._slips_left = scenario.grasp_slips
@@ -245,6 +265,40 @@ class TwinSim:
         # None: Unix time, but never before the end of the previous episode (stamps only move forwards)
         self._epoch_ns = max(time.time_ns(), self._stamp_end_ns) if epoch is None else epoch
         self._scenario = scenario
+
+    def _place_distractors(self, scenario: Scenario) -> None:
+        """Stand the scenario's distractors on the table (the n-th of a kind in that kind's n-th slot) and park
+        every other slot, collisions off."""
+        m, d = self.model, self.data
+        wanted: dict[DistractorKind, list[int]] = {kind: [] for kind in DISTRACTOR_KINDS}
+        for i, spec in enumerate(scenario.distractors):
+            wanted[spec.kind].append(i)
+        self._distractor_bodies = [0] * len(scenario.distractors)
+        n = 0
+        for kind, slots in self._distractor_slots.items():
+            for slot, (body, geom, adr) in enumerate(slots):
+                if slot < len(wanted[kind]):
+                    spec = scenario.distractors[wanted[kind][slot]]
+                    half_yaw = spec.yaw_rad / 2
+                    d.qpos[adr : adr + 3] = (*spec.position_m, spec.geometry.height_m / 2)
+                    d.qpos[adr + 3 : adr + 7] = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))
+                    m.geom_contype[geom], m.geom_conaffinity[geom] = (
+                        self._contype[geom],
+                        self._conaffinity[geom],
+                    )
+                    m.geom_rgba[geom] = tm.DISTRACTOR_RGBA[spec.color]
+                    m.body_gravcomp[body] = 0.0
+                    self._distractor_bodies[wanted[kind][slot]] = body
+                else:
+                    d.qpos[adr : adr + 3] = (
+                        _PARK_DISTRACTOR[0],
+                        _PARK_DISTRACTOR[1] + 0.3 * n,
+                        _PARK_DISTRACTOR[2],
+                    )
+                    d.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
+                    m.geom_contype[geom] = m.geom_conaffinity[geom] = 0
+                    m.body_gravcomp[body] = 1.0
+                n += 1
 
     def _apply_appearance(self, scenario: Scenario) -> None:
         """Light, table colour and static camera positions for this scenario (the defaults when unset)."""
@@ -362,7 +416,8 @@ class TwinSim:
         )
 
     def object_poses(self) -> dict[str, tuple[Vector, Vector]]:
-        """Pose of each scenario cube (``cube_<color>``) and of the ``box``: (position xyz m, quaternion xyzw)."""
+        """Pose of each scenario cube (``cube_<color>``), of the ``box`` and of each distractor
+        (``distractor_<i>``, i its index in the scenario): (position xyz m, quaternion xyzw)."""
         d = self.data
         poses = {
             f"cube_{c.color}": (
@@ -373,6 +428,8 @@ class TwinSim:
         }
         mocap = self._box_mocap[self.scenario.box.shape]
         poses["box"] = (d.mocap_pos[mocap].copy(), _xyzw(d.mocap_quat[mocap]))
+        for i, body in enumerate(self._distractor_bodies):
+            poses[f"distractor_{i}"] = (d.xpos[body].copy(), _xyzw(d.xquat[body]))
         return poses
 
     def task_status(self, cube_color: CubeColor) -> tuple[bool, bool]:
@@ -380,7 +437,8 @@ class TwinSim:
 
         - grasped: the cube touches both finger pads, does not touch the table and its bottom is >= 5 mm above
           the table top.
-        - in_box: the cube's centre is inside the box's walls and below their top, and it moves < 5 cm/s.
+        - in_box: the cube's centre is inside the box's walls (1 cm clear of them, in the box's own frame, so a
+          turned box counts as turned) and below their top, and it moves < 5 cm/s.
 
         Raises ``KeyError`` if the scenario has no such cube."""
         self.scenario.cube(cube_color)
@@ -394,7 +452,7 @@ class TwinSim:
         box = self.scenario.box
         dadr = self._cube_dadr[cube_color]
         speed = float(np.linalg.norm(d.qvel[dadr : dadr + 3]))
-        inside = BOX_GEOMETRY[box.shape].inside(pos[0] - box.position_m[0], pos[1] - box.position_m[1], 0.01)
+        inside = box.holds(float(pos[0]), float(pos[1]), 0.01)
         in_box = inside and pos[2] < BOX_GEOMETRY[box.shape].height_m and speed < 0.05
         return bool(grasped), bool(in_box)
 

@@ -18,3 +18,5 @@ box_colors: {blue: 1.0}
 box_shapes: {square: 1.0}
 time_limit_s: 40.0
 appearance: null      # e.g. {light_scale: [0.7, 1.3], table_rgb_jitter: 0.08, camera_shift_m: 0.01}
+box_yaw_deg: 0.0      # the box stands axis-aligned (the `varied` distribution turns it)
+distractors: [0, 0]   # no distractor objects
