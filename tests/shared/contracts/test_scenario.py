@@ -83,7 +83,7 @@ def test_distractors_that_would_get_in_the_way_are_refused(
     distractors: list[tuple[str, str, tuple[float, float]]], message: str
 ) -> None:
     with pytest.raises(ValidationError, match=message):
-        _scene(*(DistractorSpec(kind=k, color=c, position_m=p) for k, c, p in distractors))  # type: ignore[arg-type]
+        _scene(*(DistractorSpec(kind=k, color=c, position_m=p) for k, c, p in distractors))
 
 
 def test_distractors_clear_of_everything_are_accepted() -> None:

@@ -137,7 +137,7 @@ def test_a_trial_can_turn_the_box_and_add_distractors(tmp_path: Path) -> None:
     suite = load_suite("smoke")
     trial0 = suite.trials[0]  # the green cube at (0.40, 0.00) m, the box in zone 1 (0.42, 0.38) m
     far = (0.40, -0.20)
-    mutate = {
+    mutate: dict[str, object] = {
         "variant.box": {"zone": 1, "yaw_deg": 30.0},
         "trial.distractors": [{"kind": "bar", "color": "purple", "at": [far[0], far[1], 45.0]}],
     }
