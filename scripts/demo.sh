@@ -5,5 +5,5 @@
 # dataset in ./vlacell-demo. Arguments go to `vlacell demo` (e.g. --episodes 5, --policy-path DIR).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev robot camera policy recorder eval
+scripts/setup.sh dev robot camera policy recorder eval console
 exec .venv/bin/vlacell demo "$@"

@@ -61,6 +61,19 @@ if [[ ",$extras," == *",policy,"* || ",$extras," == *",all,"* ]]; then
   fi
 fi
 
+# The console's browser tests drive Debian's Chromium through Playwright (no browser is downloaded).
+if [[ ",$extras," == *",browser,"* ]]; then
+  if ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+      echo "setup: installing Chromium for the console's browser tests"
+      DEBIAN_FRONTEND=noninteractive apt-get update -qq
+      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+    else
+      echo "setup: the console's browser tests need Chromium (install the chromium package)" >&2
+    fi
+  fi
+fi
+
 stamp=".venv/.vlacell-installed-$(echo "$extras" | tr ',' '-')"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "setup: installing vlacell[$extras]"

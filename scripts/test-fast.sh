@@ -5,5 +5,5 @@
 # run; the type check needs every extra and runs in the full lane (scripts/test.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev robot camera recorder eval
+scripts/setup.sh dev robot camera recorder eval console browser
 exec .venv/bin/python -m pytest -m "not integration and not slow and not lerobot and not hardware and not gpu" "$@"

@@ -3,5 +3,5 @@
 # Tests marked `hardware` or `gpu` need a real robot / a CUDA device and are left out here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh dev robot camera policy recorder eval
+scripts/setup.sh dev robot camera policy recorder eval console browser
 exec .venv/bin/python -m pytest -m "not hardware and not gpu" "$@"

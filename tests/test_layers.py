@@ -125,6 +125,7 @@ _ENTRIES = {
     "vlacell.robot": ("RobotSettings", "RobotService", []),
     "vlacell.recorder": ("RecorderSettings", "RecorderService", []),
     "vlacell.policy": ("PolicySettings", "PolicyService", []),
+    "vlacell.console": ("ConsoleSettings", "ConsoleService", []),
 }
 
 

@@ -60,7 +60,7 @@ async def two_cells(endpoint: str, cell: str, processes: Processes) -> AsyncIter
     def robot_argv(name: str, port: int) -> list[str]:
         return ["-m", "vlacell.tools.cli", "robot", "--cell", name, "--bus.mode", "client", "--bus.connect", endpoint,
                 "--no-bus.multicast-scouting", "--http-port", str(port), "--no-publish-cameras",
-                "--log-level", "WARNING"]  # fmt: skip
+                "--authority", "teleop", "--log-level", "WARNING"]  # fmt: skip
 
     started = [
         processes.start(*robot_argv(n, p), name=f"robot-{n}") for n, p in zip(cells, ports, strict=True)

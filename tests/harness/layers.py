@@ -5,8 +5,8 @@ Layers, bottom first (a component may import its own modules and those of the co
 - ``vlacell.contracts``: messages, the topic table, the reference data layout, scenarios, ports, image codec;
 - ``vlacell.core``: bus, transports, runtime, HTTP, settings, logging (imports contracts);
 - ``vlacell.mcap`` (the recording format) and ``vlacell.dataset`` (LeRobot export, on top of mcap);
-- the services ``vlacell.camera``, ``vlacell.policy``, ``vlacell.robot``, ``vlacell.recorder``: each imports only
-  the layers above, never another service;
+- the services ``vlacell.camera``, ``vlacell.policy``, ``vlacell.robot``, ``vlacell.recorder``, ``vlacell.console``:
+  each imports only the layers above, never another service;
 - ``vlacell.tools``: command-line tools and the launcher, on top of everything.
 
 Every import counts, including those inside functions and under ``TYPE_CHECKING``. Cycles are checked between
@@ -22,7 +22,7 @@ from pathlib import Path
 
 BOTTOM = ("vlacell.contracts", "vlacell.core")
 LIBRARIES = ("vlacell.mcap", "vlacell.dataset")
-SERVICES = ("vlacell.camera", "vlacell.policy", "vlacell.robot", "vlacell.recorder")
+SERVICES = ("vlacell.camera", "vlacell.policy", "vlacell.robot", "vlacell.recorder", "vlacell.console")
 
 #: component -> the components it may import (besides itself)
 ALLOWED: dict[str, frozenset[str]] = {

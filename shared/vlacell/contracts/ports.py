@@ -1,8 +1,8 @@
 """Where the cell's processes listen by default: one place for every default port.
 
-HTTP control planes: router 8000, camera 8001, policy 8002, robot 8003, recorder 8004, echo 8009. Zenoh: a router
-listens on 7447. Each service's settings take its default from here; tools (``vlacell status``, ``vlacell up``,
-the episode client) ask the same ports.
+HTTP control planes: router 8000, camera 8001, policy 8002, robot 8003, recorder 8004, console 8005, echo 8009.
+Zenoh: a router listens on 7447. Each service's settings take its default from here; tools (``vlacell status``,
+``vlacell up``, the episode client) ask the same ports.
 """
 
 from __future__ import annotations
@@ -16,10 +16,13 @@ HTTP_PORTS: Final[dict[str, int]] = {
     "policy": 8002,
     "robot": 8003,
     "recorder": 8004,
+    "console": 8005,
     "echo": 8009,
 }
 #: the four services of a cell, in start order
 SERVICES: Final[tuple[str, ...]] = ("robot", "camera", "policy", "recorder")
+#: services a cell may add: the operator console (started last: it only watches and relays)
+OPTIONAL_SERVICES: Final[tuple[str, ...]] = ("console",)
 #: default Zenoh port of a router
 ZENOH_ROUTER_PORT: Final[int] = 7447
 

@@ -34,6 +34,12 @@ class Cell:
             pass
         return (await asyncio.wait_for(self.state.get(), 5)).message
 
+    async def authority(self, who: str) -> None:
+        """Hand the arm to ``who`` (policy or teleop) over HTTP."""
+        response = await self.http("POST", "/authority", json={"authority": who})
+        assert response.status_code == 200, response.text
+        assert response.json()["authority"] == who
+
     async def stream_twist(self, linear: tuple[float, float, float], seconds: float) -> None:
         pub = self.bus.publisher(topic("robot.twist"))
         end = time.monotonic() + seconds

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 from typing import Any
 
@@ -35,7 +36,9 @@ async def test_state_health_and_scenario(cell: Cell) -> None:
 
 
 async def test_teleop_twist_moves_the_twin_and_the_watchdog_stops_it(cell: Cell) -> None:
+    await cell.authority("teleop")
     start = await cell.latest()
+    assert start.authority == "teleop"
     await cell.stream_twist((0.05, 0.0, 0.0), 1.0)
     moving = await cell.latest()
     assert moving.mode is ControlMode.TWIST
@@ -51,6 +54,7 @@ async def test_teleop_twist_moves_the_twin_and_the_watchdog_stops_it(cell: Cell)
 
 
 async def test_estop_latches_until_reset_over_http(cell: Cell) -> None:
+    await cell.authority("teleop")
     assert (await cell.http("POST", "/estop", json={"reason": "test"})).status_code == 200
     await cell.stream_twist((0.05, 0.0, 0.0), 0.4)
     state = await cell.latest()
@@ -114,6 +118,47 @@ async def test_policy_chunk_runs_and_the_executor_asks_for_more(cell: Cell) -> N
     assert request.remaining_steps <= n // 2 and request.last_chunk_stamp_ns == now
 
 
+async def test_one_authority_at_a_time_and_the_arm_holds_when_it_changes(cell: Cell) -> None:
+    """The policy has the arm at start: twists are refused (counted), chunks run. Handed to teleop, the running
+    chunk stops at once, chunks are refused and twists move the arm; handed back, the twist is dropped."""
+    state = await cell.latest()
+    assert state.authority == "policy"
+    await cell.stream_twist((0.0, 0.05, 0.0), 0.4)
+    state = await cell.latest()
+    assert state.mode is not ControlMode.TWIST and max(abs(v) for v in state.applied_linear_mps) < 1e-6
+    assert (await cell.http("GET", "/authority")).json()["commands_refused"]["twist"] > 5
+    pub = cell.bus.publisher(topic("policy.actions"))
+    events = cell.bus.publisher(topic("episode.events"))
+    await pub.wait_matched(timeout_s=10)
+    events.put(
+        EpisodeEvent(header=events.header(), episode_id="ep-h", kind=EpisodeEventKind.STARTED, task="t")
+    )
+    await asyncio.sleep(0.3)
+    pub.put(chunk_now(pub, (await cell.latest()).header.stamp_ns, n=150))  # 5 s of motion along y
+    await asyncio.sleep(0.4)
+    state = await cell.latest()
+    assert state.mode is ControlMode.CHUNK and state.applied_linear_mps[1] > 0.04, "positive control"
+    await cell.authority("teleop")
+    await asyncio.sleep(0.3)
+    state = await cell.latest()
+    assert state.mode is ControlMode.HOLD and state.authority == "teleop"
+    assert max(abs(v) for v in state.applied_linear_mps) < 1e-6, "the policy's chunk stopped at the hand-over"
+    pub.put(chunk_now(pub, state.header.stamp_ns, n=30))
+    await cell.stream_twist((0.05, 0.0, 0.0), 0.4)
+    state = await cell.latest()
+    assert state.mode is ControlMode.TWIST and state.applied_linear_mps[0] == pytest.approx(0.05, abs=1e-6)
+    assert abs(state.applied_linear_mps[1]) < 1e-6, "the chunk sent under teleop was refused"
+    metrics = (await cell.http("GET", "/metrics")).text
+    assert re.search(r'vlacell_robot_chunks_refused_total\{[^}]*reason="teleop"\} 1', metrics)
+    assert re.search(r'vlacell_robot_authority\{[^}]*authority="teleop"\} 1', metrics)
+    await cell.authority("policy")
+    await asyncio.sleep(0.3)
+    state = await cell.latest()
+    assert state.mode is ControlMode.HOLD and max(abs(v) for v in state.applied_linear_mps) < 1e-6
+    assert (await cell.http("POST", "/authority", json={"authority": "console"})).status_code == 422
+    events.put(EpisodeEvent(header=events.header(), episode_id="ep-h", kind=EpisodeEventKind.STOPPED))
+
+
 async def test_twin_publishes_cameras_scene_and_task(cell: Cell) -> None:
     frames = cell.bus.subscribe(topic("camera.device"), depth=8)
     scene = cell.bus.subscribe(topic("sim.scene"))
@@ -162,6 +207,7 @@ async def test_episode_events_reset_the_twin_and_hold_the_arm(cell: Cell) -> Non
             break
         await asyncio.sleep(0.1)
     assert scenario["seed"] == 11 and len(scenario["cubes"]) == 2
+    await cell.authority("teleop")
     await cell.stream_twist((0.05, 0.0, 0.0), 0.3)  # moving: the stop event must take the arm to a hold
     events.put(EpisodeEvent(header=events.header(), episode_id="ep-a", kind=EpisodeEventKind.STOPPED))
     await asyncio.sleep(0.5)

@@ -66,6 +66,10 @@ COMMANDS: dict[str, Command] = {
     "recorder": Command(
         "vlacell.recorder.main:main", "run the recorder service (MCAP episodes over HTTP, crash-safe)"
     ),
+    "console": Command(
+        "vlacell.console.main:main",
+        "serve the operator console: a web page to watch the cell, teleoperate, record episodes, stop the arm",
+    ),
     "episode": Command(
         "vlacell.tools.episode:episode_main", "start, stop and list episodes (recorder HTTP API)"
     ),

@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vlacell.contracts.ports import HTTP_PORTS, SERVICES
+from vlacell.contracts.ports import HTTP_PORTS, OPTIONAL_SERVICES, SERVICES
 from vlacell.contracts.reference import TWIN_ACTION_MAPPING, ActionMapping
 from vlacell.core.lifecycle import PARENT_ENV, normal_scheduling
 from vlacell.core.settings import BusSettings, ZenohMode
@@ -34,7 +34,9 @@ from vlacell.tools.status import http_get
 log = logging.getLogger(__name__)
 
 #: default HTTP ports of the router and the services (their settings' defaults; ``vlacell status`` asks these)
-DEFAULT_HTTP_PORTS: dict[str, int] = {name: HTTP_PORTS[name] for name in ("router", *SERVICES)}
+DEFAULT_HTTP_PORTS: dict[str, int] = {
+    name: HTTP_PORTS[name] for name in ("router", *SERVICES, *OPTIONAL_SERVICES)
+}
 #: the scripted expert plans in units of 0.15 m/s per normalised action; the twin's robot scales alike
 TWIN_LINEAR_SCALE_MPS = TWIN_ACTION_MAPPING.linear_scale_mps
 
@@ -93,9 +95,9 @@ class CellPlan:
     twin_cameras: str = "default"
 
     def __post_init__(self) -> None:
-        unknown = sorted(set(self.services) - set(SERVICES))
+        unknown = sorted(set(self.services) - set(SERVICES) - set(OPTIONAL_SERVICES))
         if unknown:
-            raise ValueError(f"unknown services {unknown}; the cell has {list(SERVICES)}")
+            raise ValueError(f"unknown services {unknown}; the cell has {list(SERVICES + OPTIONAL_SERVICES)}")
         if self.twin_cameras not in ("default", "reference"):
             raise ValueError(f"twin_cameras is default or reference, got {self.twin_cameras!r}")
 
@@ -188,10 +190,11 @@ class Cell:
         started: list[str] = []
         for name in (["router"] if self.plan.router else []) + list(self.plan.services):
             port = self.plan.http_ports.get(name) or free_tcp_port()
+            urls = self._console_urls() if name == "console" else []
             argv = [sys.executable, "-m", "vlacell.tools.cli", name, "--cell", self.plan.cell, "--http-port", str(port),
                     "--log-level", self.plan.log_level, *self._bus_args(name, started),
                     *([] if name == "router" else ["--clock", self.plan.clock]), *service_args(name, self.plan),
-                    *self.plan.extra_args.get(name, ())]  # fmt: skip
+                    *urls, *self.plan.extra_args.get(name, ())]  # fmt: skip
             log_path = self.plan.log_dir / f"{name}.log"
             normal_scheduling()  # the child inherits this thread's policy
             with log_path.open("wb") as sink:
@@ -201,6 +204,11 @@ class Cell:
             if name != "router":
                 started.append(name)
             log.info("started", extra={"service": name, "pid": proc.pid, "http_port": port})
+
+    def _console_urls(self) -> list[str]:
+        """The console's ``--<service>-url`` arguments: the control planes started before it."""
+        return [arg for other in SERVICES if other in self.launched
+                for arg in (f"--{other}-url", self.launched[other].url)]  # fmt: skip
 
     def relaunch(self, name: str) -> Launched:
         """Start ``name`` again with the same command line (its log is appended to). Its bus endpoint is the

@@ -2,9 +2,10 @@
 
 Embedded Zenoh network (peers on loopback, no router, no docker), the MuJoCo twin as robot backend, its
 cameras as camera sources, the scripted expert (or ``--policy-path DIR``) as policy, the recorder writing to
-``--recordings-dir``. ``--router`` adds a local router process (routed topology: the services are its
+``--recordings-dir``, and the operator console (a web page: cameras, robot state, episodes, teleop, e-stop;
+``--no-console`` leaves it out). ``--router`` adds a local router process (routed topology: the services are its
 clients). Ctrl-C (SIGINT), SIGTERM or SIGHUP stops every service (SIGINT each, SIGKILL after 5 s); the services
-also die with this process when it is killed outright. A camera, policy or recorder that exits on its own is
+also die with this process when it is killed outright. A camera, policy, recorder or console that exits on its own is
 restarted with backoff (1, 2, 4, 8, 16 s; at most 5 times, like compose's ``on-failure``); the robot never is
 (a real arm's e-stop latch must not be cleared by a restart): when it exits, the cell stops, status 1.
 """
@@ -12,6 +13,7 @@ restarted with backoff (1, 2, 4, 8, 16 s; at most 5 times, like compose's ``on-f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import threading
@@ -19,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from vlacell.contracts.ports import SERVICES
+from vlacell.contracts.ports import OPTIONAL_SERVICES, SERVICES
 from vlacell.tools.cli import say
 from vlacell.tools.launch import DEFAULT_HTTP_PORTS, Cell, CellError, CellPlan, policy_action_mapping
 
@@ -93,11 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--recordings-dir", type=Path, default=Path("recordings"))
     parser.add_argument("--log-dir", type=Path, default=Path("vlacell-logs"))
     parser.add_argument("--free-ports", action="store_true",
-                        help="free HTTP ports instead of 8001-8004 (several cells on one host, tests)")  # fmt: skip
+                        help="free HTTP ports instead of 8001-8005 (several cells on one host, tests)")  # fmt: skip
+    parser.add_argument("--no-console", action="store_true", help="leave the operator console out")
     args = parser.parse_args(argv)
     plan = plan_from(
         args, log_dir=args.log_dir, recordings_dir=args.recordings_dir, fixed_ports=not args.free_ports
     )
+    if not args.no_console:
+        plan = dataclasses.replace(plan, services=(*plan.services, *OPTIONAL_SERVICES))
     cell = Cell(plan)
     stop = threading.Event()
 
@@ -143,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 #: the signals that stop the cell (every child is stopped, then this process exits)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: services ``vlacell up`` restarts when they exit: never the robot (a real arm's e-stop latch must survive)
-RESTARTABLE = frozenset({"camera", "policy", "recorder"})
+RESTARTABLE = frozenset({"camera", "policy", "recorder", "console"})
 #: restarts per service before ``vlacell up`` gives up (like compose's ``on-failure:5``)
 MAX_RESTARTS = 5
 
@@ -170,10 +175,13 @@ class Restarts:
 def ready_table(cell: Cell) -> str:
     """Where each service answers."""
     lines = [f"cell {cell.plan.cell!r} is up:"]
-    for name in ("router", *SERVICES):
+    for name in ("router", *SERVICES, *OPTIONAL_SERVICES):
         launched = cell.launched.get(name)
         if launched is not None:
             lines.append(f"  {name:<9} {launched.url}  (bus {cell.endpoint(name)})")
+    console = cell.launched.get("console")
+    if console is not None:
+        lines.append(f"open the console: {console.url}/")
     recorder = cell.launched.get("recorder")
     if recorder is not None:
         lines.append(f"start an episode: vlacell episode --url {recorder.url} start --task "

@@ -7,6 +7,8 @@
   reset the scene to an explicit scenario or one drawn from a seed (reproducible); the configured scenario if
   the body is empty. 409 on a real robot, 422 with the reason for an invalid scenario.
 - ``GET /scenario``: twin only: the current scenario.
+- ``GET /authority``, ``POST /authority`` {authority: policy | teleop}: who may move the arm (exactly one at a
+  time; the arm holds at every change, so nothing the previous authority queued moves it afterwards).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
+from vlacell.contracts.messages import ControlAuthority
 from vlacell.contracts.scenario import ScenarioRequest
 from vlacell.robot.service import RobotService
 
@@ -26,6 +29,13 @@ class EstopBody(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     reason: str = Field(default="requested over HTTP", min_length=1, max_length=200)
+
+
+class AuthorityBody(BaseModel):
+    """Who is to have the arm."""
+
+    model_config = ConfigDict(extra="forbid")
+    authority: ControlAuthority
 
 
 def make_router(service: RobotService) -> APIRouter:
@@ -76,5 +86,15 @@ def make_router(service: RobotService) -> APIRouter:
         if sim is None:
             raise HTTPException(409, "scenarios exist only in the twin")
         return sim.scenario.model_dump(mode="json")
+
+    @router.get("/authority")
+    async def authority() -> dict[str, Any]:
+        return {"authority": service.authority, "commands_refused": dict(service.commands_refused)}
+
+    @router.post("/authority")
+    async def set_authority(body: AuthorityBody) -> dict[str, Any]:
+        _loop()
+        changed = service.set_authority(body.authority)
+        return {"authority": service.authority, "changed": changed}
 
     return router

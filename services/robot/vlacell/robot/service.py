@@ -19,6 +19,7 @@ from vlacell.contracts.messages import (
     CameraFrame,
     ChunkRequest,
     ClockTick,
+    ControlAuthority,
     ControlMode,
     EpisodeEvent,
     EpisodeEventKind,
@@ -176,6 +177,9 @@ class RobotService(Service):
         self._rtf_warn = RateLimitedLog(log, interval_s=30.0)
         self.unusable_in_a_row = 0  # chunks whose every step was past on arrival, in a row
         self.last_unusable = ""
+        self.authority = settings.authority
+        self.commands_refused: dict[str, int] = {}  # command kind -> refused (another authority has the arm)
+        self._command_log = RateLimitedLog(log)
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -246,7 +250,41 @@ class RobotService(Service):
         assert self.loop is not None
         return self.loop.mailbox
 
+    def set_authority(self, authority: ControlAuthority) -> bool:
+        """Hand the arm to ``authority`` (event loop). The arm holds first: queued chunk steps and teleop targets
+        are dropped, so nothing the previous authority sent moves it afterwards. Returns whether it changed."""
+        if authority is self.authority:
+            return False
+        dropped = self.executor.clear()
+        box = self._box()
+        with box.lock:
+            box.chunk_mode = False
+            box.hold = True
+        self._fresh_after_ns = None
+        self._awaiting_chunk = False
+        previous, self.authority = self.authority, authority
+        log.warning(f"authority: {previous} -> {authority}", extra={"steps_dropped": dropped})
+        if authority is ControlAuthority.POLICY and self.episode_id is not None:
+            self._fresh_after_ns = (
+                self.latest.header.stamp_ns if self.latest is not None else 0
+            )  # ask at once
+        return True
+
+    def _teleop_allowed(self, kind: str) -> bool:
+        """Whether a ``kind`` command (twist, pose, joint, gripper) may move the arm now; counted if not."""
+        if self.authority is ControlAuthority.TELEOP:
+            return True
+        self.commands_refused[kind] = self.commands_refused.get(kind, 0) + 1
+        self._command_log.warning(
+            f"refuse:{kind}",
+            f'{kind} command refused: the policy has the arm (POST /authority {{"authority": "teleop"}} takes it)',
+            kind=kind,
+        )
+        return False
+
     def _on_twist(self, cmd: TwistCommand) -> None:
+        if not self._teleop_allowed("twist"):
+            return
         self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
@@ -258,6 +296,8 @@ class RobotService(Service):
             )
 
     def _on_pose(self, cmd: PoseCommand) -> None:
+        if not self._teleop_allowed("pose"):
+            return
         self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
@@ -265,12 +305,16 @@ class RobotService(Service):
                         cmd.max_angular_speed_radps)  # fmt: skip
 
     def _on_joint(self, cmd: JointCommand) -> None:
+        if not self._teleop_allowed("joint"):
+            return
         self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
         with box.lock:
             box.joint = (np.array(cmd.positions_rad), cmd.max_joint_speed_radps)
 
     def _on_gripper(self, cmd: GripperCommand) -> None:
+        if not self._teleop_allowed("gripper"):
+            return
         box = self._box()
         with box.lock:
             box.gripper = cmd.position_m
@@ -297,6 +341,7 @@ class RobotService(Service):
             self.loop.set_realtime(event.kind is not EpisodeEventKind.STARTED)
         if event.kind is EpisodeEventKind.STARTED:
             self._publish_info()  # first in the episode's recording
+        if event.kind is EpisodeEventKind.STARTED and self.authority is ControlAuthority.POLICY:
             # Ask the policy at once, and take only chunks computed from observations of this episode (a chunk
             # that raced ahead of this event was refused: the request makes the policy answer again).
             self._fresh_after_ns = self.latest.header.stamp_ns if self.latest is not None else 0
@@ -342,6 +387,11 @@ class RobotService(Service):
         self._refuse_log.warning(f"refuse:{reason}", f"chunk refused: {detail}", reason=reason, **fields)
 
     def _on_chunk(self, chunk: ActionChunk) -> None:
+        if self.authority is not ControlAuthority.POLICY:
+            self._refuse(
+                "teleop", "the operator has the arm (teleop authority); POST /authority gives it back"
+            )
+            return
         if self.episode_id is None and not self.settings.accept_chunks_outside_episodes:
             self._refuse("no_episode", "no episode is running (queued motion only ever belongs to one)")
             return
@@ -506,6 +556,7 @@ class RobotService(Service):
             protective_stop=state.protective_stop,
             safety_reasons=tick.extra_reasons + result.reasons,
             applied_observation_stamp_ns=tick.observation_stamp_ns,
+            authority=self.authority,
         )
         pub.put(msg)
         self.latest = msg
@@ -634,7 +685,19 @@ class RobotService(Service):
             "vlacell_robot_owner_losses_total", "counter", "holds because the recorder or policy vanished"
         )
         lost.add(self.owner_losses)
+        commands = Metric(
+            "vlacell_robot_commands_refused_total",
+            "counter",
+            "twist, pose, joint and gripper commands refused because the policy has the arm, by kind",
+        )
+        for kind, count in sorted(self.commands_refused.items()):
+            commands.add(count, kind=kind)
+        authority = Metric("vlacell_robot_authority", "gauge", "1 for who has the arm now (policy, teleop)")
+        for who in ControlAuthority:
+            authority.add(1 if who is self.authority else 0, authority=str(who))
         return [
+            commands,
+            authority,
             ticks,
             chunks,
             late,

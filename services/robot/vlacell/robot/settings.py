@@ -11,6 +11,7 @@ from typing import Annotated
 from pydantic import BeforeValidator, Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
+from vlacell.contracts.messages import ControlAuthority
 from vlacell.contracts.ports import HTTP_PORTS
 from vlacell.contracts.reference import REFERENCE_ACTION_NAMES, ActionMapping
 from vlacell.core.settings import ServiceSettings
@@ -35,6 +36,11 @@ class RobotSettings(ServiceSettings):
     chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
+    authority: ControlAuthority = Field(
+        default=ControlAuthority.POLICY,
+        description="who may move the arm at start: policy (chunks) or teleop (twist/pose/joint/gripper); "
+        "switched with POST /authority",
+    )
     accept_chunks_outside_episodes: bool = Field(
         default=False,
         description="run policy chunks with no episode running (a policy with run_without_episode)",

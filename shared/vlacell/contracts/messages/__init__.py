@@ -30,6 +30,7 @@ from vlacell.contracts.messages.episode import EpisodeEvent, EpisodeEventKind, O
 from vlacell.contracts.messages.policy import ActionChunk, Observation
 from vlacell.contracts.messages.robot import (
     ChunkRequest,
+    ControlAuthority,
     ControlMode,
     EstopCommand,
     GripperCommand,
@@ -47,6 +48,7 @@ __all__ = [
     "CameraFrame",
     "ChunkRequest",
     "ClockTick",
+    "ControlAuthority",
     "ControlMode",
     "DecodeError",
     "EpisodeEvent",

@@ -47,6 +47,19 @@ class ControlMode(StrEnum):
     ESTOP = "estop"
 
 
+class ControlAuthority(StrEnum):
+    """Who may move the arm: exactly one at a time, switched explicitly (the robot's ``POST /authority``).
+
+    - ``policy``: action chunks (inside episodes); twist, pose, joint and gripper commands are refused.
+    - ``teleop``: twist, pose, joint and gripper commands (an operator, a tool); chunks are refused and the
+      policy is not asked for any.
+
+    The e-stop is nobody's: anyone may latch it under either authority."""
+
+    POLICY = "policy"
+    TELEOP = "teleop"
+
+
 @register
 class RobotState(Message):
     """Measured robot state and the command actually applied, at one control tick.
@@ -55,7 +68,7 @@ class RobotState(Message):
     motors this tick (never the raw request); ``safety_reasons`` says why it differs from the request (clamps,
     stops), empty when the request went through unchanged. ``applied_observation_stamp_ns``: in chunk mode, the
     stamp of the observation the applied action step was computed from (None otherwise), which ties every
-    motor command to the camera frames behind it.
+    motor command to the camera frames behind it. ``authority``: who may command the arm now.
     """
 
     SCHEMA = "vlacell.robot.RobotState"
@@ -76,6 +89,7 @@ class RobotState(Message):
     protective_stop: bool = False
     safety_reasons: tuple[str, ...] = ()
     applied_observation_stamp_ns: int | None = Field(default=None, ge=0, le=MAX_STAMP_NS)
+    authority: ControlAuthority = ControlAuthority.POLICY
 
     @model_validator(mode="after")
     def _check_quaternion(self) -> Self:
