@@ -8,9 +8,11 @@ from pydantic import ValidationError
 
 from vlacell.console.teleop import (
     STOP,
+    ZERO,
     Deadman,
     PadFrame,
     Scales,
+    TeleopTwist,
     dead_zone,
     frame_twist,
     is_released,
@@ -101,6 +103,17 @@ def test_the_deadman_stops_a_link_that_went_quiet_once() -> None:
     assert deadman.stops == 1
     deadman.frame(PadFrame(seq=2), 300 * MS, SCALES)  # released: nothing moves, so nothing to stop later
     assert deadman.check(1000 * MS) is None
+
+
+def test_letting_go_of_a_moving_arm_is_a_stop_and_keeps_the_gripper_asked_for() -> None:
+    deadman = Deadman(timeout_ns=100 * MS)
+    assert deadman.frame(PadFrame(seq=1, ly=-1.0, gripper="closed"), 0, SCALES) == TeleopTwist(
+        (0.15, 0.0, 0.0), ZERO, 0.0
+    )
+    let_go = deadman.frame(PadFrame(seq=2, gripper="closed"), 50 * MS, SCALES)
+    assert let_go == TeleopTwist(ZERO, ZERO, 0.0, stop=True) and deadman.stops == 1
+    still = deadman.frame(PadFrame(seq=3, gripper="closed"), 100 * MS, SCALES)
+    assert still == TeleopTwist(ZERO, ZERO, 0.0), "held still afterwards: plain zero twists, not stops"
 
 
 def test_frames_out_of_order_are_dropped_and_release_always_stops() -> None:

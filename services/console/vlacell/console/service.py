@@ -24,7 +24,7 @@ import httpx
 from pydantic import ValidationError
 
 from vlacell.console.settings import ConsoleSettings
-from vlacell.console.teleop import Deadman, PadFrame, Scales, TeleopTwist
+from vlacell.console.teleop import STOP_TIMEOUT_MS, Deadman, PadFrame, Scales, TeleopTwist
 from vlacell.contracts.messages import (
     ControlAuthority,
     EpisodeEvent,
@@ -232,7 +232,7 @@ class ConsoleService(Service):
         pub = self._twist
         pub.put(TwistCommand(header=pub.header(), linear_mps=twist.linear_mps, angular_radps=twist.angular_radps,
                              gripper_position_m=twist.gripper_position_m,
-                             timeout_ms=self.settings.twist_timeout_ms))  # fmt: skip
+                             timeout_ms=STOP_TIMEOUT_MS if twist.stop else self.settings.twist_timeout_ms))  # fmt: skip
         self.twists_sent += 1
 
     async def teleop_link(

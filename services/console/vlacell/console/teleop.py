@@ -21,9 +21,11 @@ per unit), times the operator's speed fraction, so a teleoperated episode's acti
 a policy's and export exactly like one.
 
 :class:`Deadman` is the console's side of "nothing moves unless a hand is on the controls": a frame older
-than its timeout, a released control, a lost focus or a closed socket all give a zero twist at once. The robot
-adds its own bound (each twist expires after ``timeout_ms``; its watchdog ramps the arm to zero), so a console
-that dies mid-motion stops the arm too. Pure and single-threaded; times are monotonic nanoseconds.
+than its timeout, letting go of every control, a lost focus or a closed socket all give a *stop*: a zero twist
+that expires on arrival (:data:`STOP_TIMEOUT_MS`), so the robot's own deadman takes over at once and brakes at its
+stop deceleration instead of its (gentler) acceleration limit. The robot adds its own bound (each twist expires
+after ``timeout_ms``; its watchdog ramps the arm to zero), so a console that dies mid-motion stops the arm too.
+Pure and single-threaded; times are monotonic nanoseconds.
 """
 
 from __future__ import annotations
@@ -96,13 +98,19 @@ class Scales:
     speed_fraction: float = 1.0
 
 
+#: a stop's twist expires after this long on the robot (ms): its deadman stop follows on the next tick
+STOP_TIMEOUT_MS = 1
+
+
 @dataclass(frozen=True)
 class TeleopTwist:
-    """A twist to publish: base frame, m/s and rad/s; the gripper opening per finger (None = unchanged)."""
+    """A twist to publish: base frame, m/s and rad/s; the gripper opening per finger (None = unchanged);
+    ``stop``: a deadman stop (publish it expiring at once, :data:`STOP_TIMEOUT_MS`)."""
 
     linear_mps: Vec3
     angular_radps: Vec3
     gripper_position_m: float | None
+    stop: bool = False
 
     @property
     def moving(self) -> bool:
@@ -110,7 +118,7 @@ class TeleopTwist:
 
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
-STOP = TeleopTwist(ZERO, ZERO, None)
+STOP = TeleopTwist(ZERO, ZERO, None, stop=True)
 
 
 def frame_twist(frame: PadFrame, scales: Scales, zone: float = DEAD_ZONE) -> TeleopTwist:
@@ -124,9 +132,10 @@ def frame_twist(frame: PadFrame, scales: Scales, zone: float = DEAD_ZONE) -> Tel
 class Deadman:
     """Per operator link: the last frame's time, and whether the arm was last told to move.
 
-    :meth:`frame` takes a frame and returns the twist to publish; :meth:`check` (call it at least at the frame
-    rate) returns :data:`STOP` once when the last frame is older than ``timeout_ns`` while moving, else None;
-    :meth:`release` (focus lost, socket closed) returns :data:`STOP`. Not thread-safe (one event loop)."""
+    :meth:`frame` takes a frame and returns the twist to publish (a stop when it lets go of a moving arm);
+    :meth:`check` (call it at least at the frame rate) returns :data:`STOP` once when the last frame is older than
+    ``timeout_ns`` while moving, else None; :meth:`release` (focus lost, socket closed) returns :data:`STOP`.
+    Not thread-safe (one event loop)."""
 
     def __init__(self, timeout_ns: int) -> None:
         if timeout_ns <= 0:
@@ -144,7 +153,11 @@ class Deadman:
         self.last_seq = frame.seq
         self.last_frame_ns = now_ns
         twist = frame_twist(frame, scales)
+        let_go = self.moving and not twist.moving
         self.moving = twist.moving
+        if let_go:
+            self.stops += 1
+            return TeleopTwist(ZERO, ZERO, twist.gripper_position_m, stop=True)
         return twist
 
     def check(self, now_ns: int) -> TeleopTwist | None:

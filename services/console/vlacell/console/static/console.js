@@ -251,7 +251,11 @@ window.addEventListener("keydown", (event) => {
   if (key === " " && !event.repeat) state.gripper = state.gripper === "open" ? "closed" : "open";
   state.keys.add(key);
 });
-window.addEventListener("keyup", (event) => { state.keys.delete(event.key.toLowerCase()); });
+window.addEventListener("keyup", (event) => {
+  const key = event.key.toLowerCase();
+  state.keys.delete(key);
+  if (KEYS.has(key) && !typing()) event.preventDefault();  // Space must not also press a focused button
+});
 window.addEventListener("blur", () => { state.keys.clear(); sendRelease(); });
 document.addEventListener("visibilitychange", () => { if (document.hidden) { state.keys.clear(); sendRelease(); } });
 
