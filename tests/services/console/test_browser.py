@@ -13,7 +13,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -23,17 +22,13 @@ from urllib.parse import urljoin
 import httpx
 import numpy as np
 import pytest
+from playwright.sync_api import Browser, Page, sync_playwright
 
 from tests.conftest import REPO
 from vlacell.contracts.ports import SERVICES
 from vlacell.tools.launch import Cell, CellPlan
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
-
-playwright_sync = pytest.importorskip(
-    "playwright.sync_api", reason="the browser extra: scripts/setup.sh browser"
-)
-Browser, Page = playwright_sync.Browser, playwright_sync.Page
 
 #: the robot's watchdog (its default): no fresh command for this long and it ramps the arm to zero
 WATCHDOG_S = 0.100
@@ -65,7 +60,7 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Browser]:
-    with playwright_sync.sync_playwright() as p:
+    with sync_playwright() as p:
         launched = p.chromium.launch(executable_path=chromium(), args=["--no-sandbox"])
         yield launched
         launched.close()
@@ -99,16 +94,12 @@ class Robot:
 
     def stop_time_s(self, act: Callable[[], None]) -> float:
         """Seconds from ``act()`` until the robot applies no linear motion (polled every ~5 ms)."""
-        seen = threading.Event()
         t0 = time.monotonic()
         act()
-        while not seen.is_set():
-            if max(abs(v) for v in self.state()["applied_linear_mps"]) < 1e-6:
-                seen.set()
-            elif time.monotonic() - t0 > 5.0:
+        while max(abs(v) for v in self.state()["applied_linear_mps"]) >= 1e-6:
+            if time.monotonic() - t0 > 5.0:
                 raise AssertionError("the arm was still commanded to move 5 s later")
-            else:
-                time.sleep(0.005)
+            time.sleep(0.005)
         return time.monotonic() - t0
 
 
