@@ -250,7 +250,8 @@ ROBOT_TWIST: Topic[TwistCommand] = Topic(
     "robot/command/twist",
     TwistCommand,
     COMMAND,
-    "Cartesian twist (+ optional gripper) commands: teleop, tools",
+    "Cartesian twist (+ optional gripper) commands: teleop (the console, vlacell teleop), tools; applied only "
+    "while the robot gives teleop the arm",
     max_bytes=MAX_COMMAND_PAYLOAD_BYTES,
 )
 ROBOT_POSE: Topic[PoseCommand] = Topic(

@@ -144,7 +144,7 @@ def drive(page: Page, key: str, seconds: float) -> None:
     page.keyboard.up(key)
 
 
-def test_the_page_shows_the_cell_live(open_page: Callable[..., Page], robot: Robot, tmp_path: Path) -> None:
+def test_the_page_shows_the_cell_live(open_page: Callable[..., Page], robot: Robot) -> None:
     page = open_page()
     for name in SERVICES:  # every service ready, as its /readyz says
         page.wait_for_selector(f"#services li[data-service='{name}'][data-ready='true']", timeout=15_000)
@@ -174,11 +174,6 @@ def test_the_page_shows_the_cell_live(open_page: Callable[..., Page], robot: Rob
     tcp = robot.tcp()
     page.wait_for_function(f"document.getElementById('tcp').textContent.startsWith('{tcp[0] * 1000:.0f}')")
     assert page.inner_text("#authority") == "POLICY" and page.inner_text("#safety") == "safety ok"
-    shot = tmp_path / "console.png"
-    page.screenshot(path=str(shot), full_page=True)
-    assert shot.stat().st_size > 50_000
-    if os.environ.get("VLACELL_UPDATE_SCREENSHOTS") == "1":
-        shutil.copyfile(shot, SCREENSHOT)
 
 
 def test_keyboard_teleop_moves_the_tcp_as_commanded_and_stops_on_release(
@@ -323,3 +318,24 @@ def _exports_to_a_dataset_that_loads(mcap: Path, dataset: Path) -> None:
     assert ds.meta.total_episodes == 1 and len(ds) > 10
     assert actions[:, 0].max() > 0.9, "full forward deflection is one unit of action"
     assert actions[:, 6].max() == 1.0, "the gripper closed"
+
+
+def test_a_screenshot_of_the_real_page(open_page: Callable[..., Page], robot: Robot, tmp_path: Path) -> None:
+    """The README's picture: the console of this cell under teleop, in an episode, after the episodes above.
+    ``VLACELL_UPDATE_SCREENSHOTS=1`` writes it to ``docs/console.png``."""
+    page = open_page()
+    take_control(page, robot)
+    page.click("#start")
+    page.wait_for_selector("#episode-running:not([hidden])")
+    drive(page, "a", 0.5)
+    page.keyboard.down("w")
+    page.wait_for_timeout(400)
+    page.wait_for_function("document.querySelectorAll('img[data-camera]').length === 3")
+    shot = tmp_path / "console.png"
+    page.screenshot(path=str(shot), full_page=True)
+    page.keyboard.up("w")
+    page.click("#stop-aborted")
+    page.wait_for_selector("#episode-form:not([hidden])")
+    assert shot.stat().st_size > 50_000
+    if os.environ.get("VLACELL_UPDATE_SCREENSHOTS") == "1":
+        shutil.copyfile(shot, SCREENSHOT)

@@ -27,10 +27,11 @@ class Command:
         return entry
 
 
-def say(text: str, *, err: bool = False) -> None:
-    """A tool's output line (tools report to the user; services log): stdout, or stderr with ``err``; flushed."""
+def say(text: str, *, err: bool = False, end: str = "\n") -> None:
+    """A tool's output line (tools report to the user; services log): stdout, or stderr with ``err``; flushed.
+    ``end=""`` for a status line redrawn in place (after a ``\r``)."""
     stream = sys.stderr if err else sys.stdout
-    stream.write(text + "\n")
+    stream.write(text + end)
     stream.flush()
 
 
@@ -65,6 +66,9 @@ COMMANDS: dict[str, Command] = {
     ),
     "recorder": Command(
         "vlacell.recorder.main:main", "run the recorder service (MCAP episodes over HTTP, crash-safe)"
+    ),
+    "teleop": Command(
+        "vlacell.tools.teleop:main", "drive the arm from a terminal's keyboard (no browser), with a deadman"
     ),
     "console": Command(
         "vlacell.console.main:main",

@@ -48,6 +48,8 @@ function render(s) {
     chip($("mode"), r.mode, r.mode === "estop" ? "bad" : "");
     if (r.estop_latched) chip($("safety"), "E-STOP LATCHED", "bad");
     else if (r.protective_stop) chip($("safety"), "PROTECTIVE STOP", "bad");
+    else if (r.safety_reasons.length && r.safety_reasons.every((t) => t.startsWith("watchdog")))
+      chip($("safety"), "holding (no command)", "");
     else if (r.safety_reasons.length) chip($("safety"), "limited", "warn");
     else chip($("safety"), "safety ok", "ok");
     $("estop-reset").hidden = !r.estop_latched;
