@@ -100,7 +100,9 @@ def test_the_terminal_tool_takes_moves_stops_and_gives_back_the_arm(
             time.sleep(0.033)
         moving = state()
         # full speed: one unit of the robot's mapping (a plain robot: the reference's 0.05 m/s)
-        assert moving["mode"] == "twist" and moving["applied_linear_mps"][0] == pytest.approx(0.05, abs=1e-6), moving
+        assert moving["mode"] == "twist" and moving["applied_linear_mps"][0] == pytest.approx(
+            0.05, abs=1e-6
+        ), moving
         assert moving["tcp_position_m"][0] - start[0] > 0.03
         t0 = time.monotonic()
         while max(abs(v) for v in state()["applied_linear_mps"]) > 1e-6:
