@@ -57,6 +57,11 @@ COPY --from=wheel /wheels /wheels
 RUN python -m venv /opt/vlacell \
  && pip install "$(ls /wheels/vlacell-*.whl)[recorder]"
 
+FROM base AS venv-console
+COPY --from=wheel /wheels /wheels
+RUN python -m venv /opt/vlacell \
+ && pip install "$(ls /wheels/vlacell-*.whl)[console]"
+
 FROM base AS venv-policy
 ARG TORCH_INDEX_URL=""
 COPY --from=wheel /wheels /wheels
@@ -103,6 +108,16 @@ WORKDIR /var/lib/vlacell
 EXPOSE 8004
 ENTRYPOINT ["vlacell"]
 CMD ["recorder"]
+
+# console: the operator's web page (cameras, robot state, episodes, teleop, e-stop); it reaches the other
+# services' control planes by their compose names (VLACELL_CONSOLE_*_URL).
+FROM base AS console
+COPY --from=venv-console /opt/vlacell /opt/vlacell
+ENV VLACELL_CONSOLE_HTTP_HOST=0.0.0.0
+USER vlacell
+EXPOSE 8005
+ENTRYPOINT ["vlacell"]
+CMD ["console"]
 
 # policy: LeRobot checkpoints (mount them, e.g. at /models) or the twin's scripted expert. The Hugging Face
 # cache is ~/.cache/huggingface (mount a volume there to keep downloaded backbones between runs).

@@ -1,4 +1,5 @@
-# The whole vlacell cell on one host: a Zenoh router and the four services, each its own container.
+# The whole vlacell cell on one host: a Zenoh router, the four services and the operator console, each its own
+# container.
 #
 #   docker compose -f deploy/compose.yaml up -d --build          # the MuJoCo twin + scripted expert
 #   vlacell status --bus.mode client --bus.connect tcp/127.0.0.1:7447 --no-bus.multicast-scouting
@@ -164,6 +165,26 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8004/healthz', timeout=2)"]
+
+  console:
+    # The operator's page: http://127.0.0.1:8005/ (teleop and e-stop reset included: keep it on a trusted
+    # network, like every control plane here).
+    <<: *service
+    image: vlacell/console:${VLACELL_TAG:-latest}
+    build: { context: .., dockerfile: Dockerfile, target: console }
+    command: ["console"]
+    environment:
+      <<: *cell-env
+      VLACELL_CONSOLE_HTTP_HOST: 0.0.0.0
+      VLACELL_CONSOLE_ROBOT_URL: http://robot:8003
+      VLACELL_CONSOLE_CAMERA_URL: http://camera:8001
+      VLACELL_CONSOLE_POLICY_URL: http://policy:8002
+      VLACELL_CONSOLE_RECORDER_URL: http://recorder:8004
+    ports:
+      - "${VLACELL_HTTP_BIND:-127.0.0.1}:8005:8005"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8005/healthz', timeout=2)"]
 
 volumes:
   recordings: {}

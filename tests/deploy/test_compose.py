@@ -261,7 +261,7 @@ def test_dockerfile_targets_install_their_extra_as_a_non_root_user() -> None:
     stages = dockerfile_stages()
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     targets = {s["build"]["target"] for _, _, s in vlacell_services()}
-    assert targets == {"camera", "policy", "robot", "recorder"}
+    assert targets == {"camera", "policy", "robot", "recorder", "console"}
     for target in targets:
         stage = stages[target]
         assert instruction(stage, "USER") == ["vlacell"], target

@@ -199,7 +199,7 @@ def test_keyboard_teleop_moves_the_tcp_as_commanded_and_stops_on_release(
     ["close-page", "drop-socket", "lose-focus"],
 )
 def test_the_deadman_stops_the_arm_within_the_watchdog_time(
-    open_page: Callable[..., Page], robot: Robot, how: str
+    open_page: Callable[..., Page], robot: Robot, how: str, record_property: Callable[[str, object], None]
 ) -> None:
     page = open_page()
     take_control(page, robot)
@@ -211,6 +211,7 @@ def test_the_deadman_stops_the_arm_within_the_watchdog_time(
         "lose-focus": lambda: page.evaluate("window.dispatchEvent(new Event('blur'))"),
     }[how]
     seconds = robot.stop_time_s(act)
+    record_property("stop_ms", round(seconds * 1000, 1))  # in the JUnit XML (--junitxml) for the figures
     # The console stops the arm at once: a zero twist that expires on arrival, so the robot's deadman stop (its
     # stop deceleration, 10 m/s^2: 15 ms from the teleop speed) follows on its next tick. Nothing waits for a timeout.
     assert seconds < WATCHDOG_S, f"{how}: the arm was still commanded to move {seconds * 1000:.0f} ms later"
