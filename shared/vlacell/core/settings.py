@@ -78,21 +78,69 @@ class BusSettings(BaseModel):
 
     @model_validator(mode="after")
     def _check_client(self) -> Self:
+        if self.config_file:
+            try:  # read the file now: a missing file or a conflict is a settings error, not a crash at start
+                self.zenoh_config()
+            except zenoh.ZError as exc:
+                raise ValueError(f"bus.config_file {self.config_file}: Zenoh refuses it: {exc}") from exc
+            return self
         if self.mode is ZenohMode.CLIENT and not self.connect and not self.multicast_scouting:
             raise ValueError("client mode needs a router to connect to: set bus.connect or enable scouting")
         return self
 
     def zenoh_config(self) -> zenoh.Config:
-        """Build the Zenoh configuration. Raises ``zenoh.ZError`` if Zenoh refuses a value."""
-        config = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        config.insert_json5("mode", json.dumps(self.mode.value))
-        if self.listen:
-            config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        if self.connect:
-            config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        """Build the Zenoh configuration. Raises ``zenoh.ZError`` if Zenoh refuses a value, and
+        :class:`BusConfigConflict` when a setting given explicitly contradicts the ``config_file``.
+
+        With a ``config_file``, the file is the base and is never silently overridden: a key the file sets (to
+        anything but Zenoh's own default) keeps the file's value unless this setting was given explicitly (on
+        the command line, in the environment, in code) with the same value; a setting given explicitly with
+        another value is a conflict. Keys the file leaves alone get these settings (defaults included)."""
+        if not self.config_file:
+            config = zenoh.Config()
+            for key, value in self._zenoh_values().items():
+                if value is not None:
+                    config.insert_json5(key, json.dumps(value))
+            return config
+        config = zenoh.Config.from_file(self.config_file)
+        defaults = zenoh.Config()
+        for key, value in self._zenoh_values().items():
+            field = _ZENOH_FIELDS[key]
+            in_file = json.loads(config.get_json(key))
+            file_sets = in_file != json.loads(defaults.get_json(key))
+            explicit = field in self.model_fields_set
+            if file_sets and explicit and in_file != value:
+                raise BusConfigConflict(
+                    f"bus.{field} = {json.dumps(value)} contradicts {key} = {json.dumps(in_file)} in "
+                    f"{self.config_file}: drop one of them"
+                )
+            if not file_sets and value is not None:
+                config.insert_json5(key, json.dumps(value))
         return config
+
+    def _zenoh_values(self) -> dict[str, Any]:
+        """The Zenoh keys these settings decide, with their values (None: leave Zenoh's default)."""
+        return {
+            "mode": self.mode.value,
+            "listen/endpoints": list(self.listen) or None,
+            "connect/endpoints": list(self.connect) or None,
+            "scouting/multicast/enabled": self.multicast_scouting,
+            "transport/shared_memory/enabled": self.shared_memory,
+        }
+
+
+class BusConfigConflict(ValueError):
+    """A bus setting given explicitly contradicts the Zenoh config file (the message names both)."""
+
+
+#: Zenoh key -> the :class:`BusSettings` field that decides it
+_ZENOH_FIELDS = {
+    "mode": "mode",
+    "listen/endpoints": "listen",
+    "connect/endpoints": "connect",
+    "scouting/multicast/enabled": "multicast_scouting",
+    "transport/shared_memory/enabled": "shared_memory",
+}
 
 
 class ClockSource(StrEnum):

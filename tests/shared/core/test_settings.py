@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
@@ -76,3 +77,53 @@ def test_zenoh_config_reflects_settings() -> None:
     assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+
+
+HARDENED = """{
+  mode: "client",
+  connect: { endpoints: ["tcp/127.0.0.1:7447"] },
+  scouting: { multicast: { enabled: false } },
+  transport: { shared_memory: { enabled: false } },
+}"""
+
+
+def test_a_zenoh_file_s_client_mode_and_disabled_multicast_survive_loading(tmp_path: Path) -> None:
+    path = tmp_path / "hardened.json5"
+    path.write_text(HARDENED)
+    config = BusSettings(config_file=str(path)).zenoh_config()  # the defaults (peer, multicast on) do not win
+    assert json.loads(config.get_json("mode")) == "client"
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(config.get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    same = BusSettings(config_file=str(path), mode=ZenohMode.CLIENT, multicast_scouting=False)
+    assert json.loads(same.zenoh_config().get_json("mode")) == "client", "explicit and equal: fine"
+    plain = tmp_path / "plain.json5"
+    plain.write_text("{}")
+    filled = BusSettings(config_file=str(plain), multicast_scouting=False).zenoh_config()
+    assert json.loads(filled.get_json("scouting/multicast/enabled")) is False, "a key the file leaves: ours"
+
+
+@pytest.mark.parametrize(
+    ("explicit", "message"),
+    [
+        ({"mode": ZenohMode.PEER}, r'bus.mode = "peer" contradicts mode = "client"'),
+        (
+            {"multicast_scouting": True},
+            r"bus.multicast_scouting = true contradicts scouting/multicast/enabled",
+        ),
+        ({"connect": ("tcp/10.0.0.9:7447",)}, r"bus.connect = \["),
+    ],
+    ids=["mode", "multicast", "connect"],
+)
+def test_an_explicit_setting_that_contradicts_the_file_is_an_error(
+    tmp_path: Path, explicit: dict[str, object], message: str
+) -> None:
+    path = tmp_path / "hardened.json5"
+    path.write_text(HARDENED)
+    with pytest.raises(ValidationError, match=message):
+        BusSettings(config_file=str(path), **explicit)
+
+
+def test_a_missing_zenoh_file_is_a_settings_error(tmp_path: Path) -> None:
+    with pytest.raises(ValidationError, match="Zenoh refuses it"):
+        BusSettings(config_file=str(tmp_path / "nope.json5"))
