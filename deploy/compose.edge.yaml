@@ -27,6 +27,7 @@ services:
       VLACELL_LOG_FORMAT: ${VLACELL_LOG_FORMAT:-json}
       VLACELL_CAMERA_HTTP_HOST: 0.0.0.0
       VLACELL_CAMERA_CONFIG_FILE: /etc/vlacell/camera/cameras.yaml
+      VLACELL_HTTP_TOKEN_FILE: /run/secrets/http_token  # the cell's token (vlacell security init)
     volumes:
       - ${VLACELL_CAMERA_CONFIG:-../services/camera/vlacell/camera/examples/reference_top.yaml}:/etc/vlacell/camera/cameras.yaml:ro
     devices:
@@ -34,6 +35,7 @@ services:
       - ${VLACELL_CAMERA_DEVICE:-/dev/video0}:/dev/video0
     group_add:
       - video
+    secrets: [http_token]
     ports:
       - "${VLACELL_HTTP_BIND:-127.0.0.1}:8001:8001"
     healthcheck:
@@ -42,3 +44,7 @@ services:
       timeout: 3s
       retries: 3
       start_period: 30s
+
+secrets:
+  http_token:
+    file: ${VLACELL_HTTP_TOKEN_PATH:-./secrets/http_token}

@@ -22,9 +22,13 @@ x-cell-env: &cell-env
   VLACELL_BUS__SHARED_MEMORY: "false"
   VLACELL_LOG_LEVEL: ${VLACELL_LOG_LEVEL:-INFO}
   VLACELL_LOG_FORMAT: ${VLACELL_LOG_FORMAT:-json}
+  # The control planes listen on 0.0.0.0 inside their containers, so they need the cell's bearer token (a
+  # service refuses to start without one): `vlacell security init deploy/secrets` writes it.
+  VLACELL_HTTP_TOKEN_FILE: /run/secrets/http_token
 
 x-service: &service
   restart: on-failure:5
+  secrets: [http_token]
   init: true
   stop_grace_period: 10s
   depends_on:
@@ -189,3 +193,7 @@ services:
 volumes:
   recordings: {}
   hf-cache: {}
+
+secrets:
+  http_token:
+    file: ${VLACELL_HTTP_TOKEN_PATH:-./secrets/http_token}

@@ -22,6 +22,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.responses import JSONResponse, PlainTextResponse
 
 from vlacell.core import __version__
+from vlacell.core.auth import BearerAuth, check_exposure
 from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.lifecycle import die_with_parent, normal_scheduling
@@ -81,7 +82,14 @@ def _bus_metrics(runtime: ServiceRuntime) -> list[Metric]:
 
 
 def create_app(runtime: ServiceRuntime, *routers: APIRouter) -> FastAPI:
-    """Build the service's FastAPI app with its own ``routers``; its lifespan starts and stops ``runtime``."""
+    """Build the service's FastAPI app with its own ``routers``; its lifespan starts and stops ``runtime``.
+
+    With a bearer token configured (:mod:`vlacell.core.auth`), every mutating route, the service's protected
+    reads and WebSockets need it; ``POST /estop`` never does. Raises ``ValueError`` (a
+    :class:`~vlacell.core.auth.TokenError` included) for an unreadable token, or a control plane that would
+    listen beyond loopback without one."""
+    token = runtime.settings.token()
+    check_exposure(runtime.settings.http_host, token)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -129,6 +137,7 @@ def create_app(runtime: ServiceRuntime, *routers: APIRouter) -> FastAPI:
 
     for router in routers:
         app.include_router(router)
+    app.add_middleware(BearerAuth, token=token, protected_reads=runtime.service.protected_reads)
     return app
 
 
@@ -222,4 +231,9 @@ def run_service(
     die_with_parent()
     normal_scheduling()
     runtime = ServiceRuntime(service, settings, clock=clock if clock is not None else clock_for(settings))
-    return asyncio.run(serve(runtime, create_app(runtime, *routers)))
+    try:
+        app = create_app(runtime, *routers)
+    except ValueError as exc:  # no token where one is needed, an unreadable token file
+        log.error(f"cannot start: {exc}")
+        return 1
+    return asyncio.run(serve(runtime, app))

@@ -66,6 +66,8 @@ class Service:
     """
 
     name: ClassVar[str] = ""
+    #: GET paths (regular expressions) that need the bearer token like a mutating route (recording downloads)
+    protected_reads: ClassVar[tuple[str, ...]] = ()
 
     async def start(self, runtime: ServiceRuntime) -> None:
         """Declare publishers and subscriptions, spawn background tasks. Raising aborts start-up."""

@@ -12,10 +12,19 @@ import json
 import sys
 from collections.abc import Sequence
 from enum import StrEnum
+from pathlib import Path
 from typing import Annotated, Any, Self
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     EnvSettingsSource,
@@ -161,7 +170,9 @@ class LogFormat(StrEnum):
 
 
 #: Fields every service also reads from the cell-wide ``VLACELL_*`` variables (below its own prefix).
-CELL_WIDE_FIELDS: frozenset[str] = frozenset({"cell", "bus", "clock", "log_level", "log_format"})
+CELL_WIDE_FIELDS: frozenset[str] = frozenset(
+    {"cell", "bus", "clock", "log_level", "log_format", "http_token", "http_token_file"}
+)
 
 
 class _CellWideEnv(EnvSettingsSource):
@@ -199,6 +210,12 @@ class ServiceSettings(BaseSettings):
     )
     http_host: str = "127.0.0.1"
     http_port: int = Field(default=8000, ge=0, le=65535, description="0 = pick a free port")
+    http_token: SecretStr | None = Field(
+        default=None, description="bearer token for every mutating route (VLACELL_HTTP_TOKEN: the whole cell)"
+    )
+    http_token_file: Path | None = Field(
+        default=None, description="a file whose first line is the token (wins over http_token)"
+    )
     log_level: str = "INFO"
     log_format: LogFormat = LogFormat.TEXT
     shutdown_timeout_ms: int = Field(default=1500, gt=0, description="bound on the graceful stop")
@@ -226,6 +243,14 @@ class ServiceSettings(BaseSettings):
         if level not in {"DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"}:
             raise ValueError(f"unknown log level {value!r}")
         return level
+
+    def token(self) -> str | None:
+        """The control plane's bearer token (file first), None when none is configured. Raises
+        :class:`~vlacell.core.auth.TokenError` for an unreadable or empty file or a short token."""
+        from vlacell.core.auth import read_token
+
+        value = self.http_token.get_secret_value() if self.http_token is not None else None
+        return read_token(value, self.http_token_file)
 
 
 def load_settings[S: BaseSettings](cls: type[S], argv: Sequence[str] | None, prog: str) -> S:

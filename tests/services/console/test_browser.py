@@ -1,5 +1,6 @@
 """The console in a real headless browser (Debian's Chromium driven by Playwright) against a running twin cell
-(robot, camera, policy, recorder and console, each its own process, as ``vlacell up`` starts them).
+(robot, camera, policy, recorder and console, each its own process, as ``vlacell up`` starts them), on the
+secure path: every control plane needs the cell's bearer token, which the page asks for once.
 
 Measured from the robot's own state (its HTTP ``/state``, the latest ``RobotState``): keyboard and a synthetic
 gamepad move the TCP the way they were told, the deadman stops the arm when the page closes, the socket drops or
@@ -35,6 +36,7 @@ WATCHDOG_S = 0.100
 #: the teleop speed on this cell (the scripted expert's twin scale: 0.15 m/s per unit of action)
 TELEOP_MPS = 0.15
 SCREENSHOT = REPO / "docs" / "console.png"
+TOKEN = "browser-test-token-0123456789abcdef"
 
 
 def chromium() -> str:
@@ -47,8 +49,12 @@ def chromium() -> str:
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
     root = tmp_path_factory.mktemp("console-cell")
-    plan = CellPlan(cell=f"console{os.getpid()}", services=(*SERVICES, "console"), http_ports={},
-                    log_dir=root / "logs", recordings_dir=root / "recordings")  # fmt: skip
+    token = root / "http_token"
+    token.write_text(TOKEN + "\n")
+    services = (*SERVICES, "console")
+    plan = CellPlan(cell=f"console{os.getpid()}", services=services, http_ports={}, log_dir=root / "logs",
+                    recordings_dir=root / "recordings",
+                    extra_args={name: ("--http-token-file", str(token)) for name in services})  # fmt: skip
     running = Cell(plan)
     try:
         running.start()
@@ -70,7 +76,7 @@ class Robot:
     """The robot's control plane, as the test's measuring instrument."""
 
     def __init__(self, url: str) -> None:
-        self.http = httpx.Client(base_url=url, timeout=10)
+        self.http = httpx.Client(base_url=url, timeout=10, headers={"authorization": f"Bearer {TOKEN}"})
 
     def state(self) -> dict[str, Any]:
         response = self.http.get("/state")
@@ -116,12 +122,14 @@ def robot(cell: Cell) -> Iterator[Robot]:
 def open_page(browser: Browser, cell: Cell) -> Iterator[Callable[..., Page]]:
     contexts = []
 
-    def open_(init_script: str | None = None) -> Page:
+    def open_(init_script: str | None = None, token: str | None = TOKEN) -> Page:
         context = browser.new_context(viewport={"width": 1440, "height": 900})
         contexts.append(context)
         if init_script:
             context.add_init_script(init_script)
         page = context.new_page()
+        # the page asks for the cell's token the first time a control needs it
+        page.on("dialog", lambda dialog: dialog.accept(token) if token else dialog.dismiss())
         page.goto(cell.launched["console"].url + "/")
         page.wait_for_selector("#services li[data-ready='true']")
         return page
@@ -241,6 +249,22 @@ def test_the_estop_latches_the_page_shows_it_and_reset_clears_it(
     page.wait_for_selector("#estop-reset", state="hidden")
     drive(page, "s", 0.3)  # positive control: teleop moves the arm again after the reset
     assert robot.state()["mode"] == "twist"
+
+
+def test_without_the_token_the_page_cannot_take_the_arm_but_can_stop_it(
+    open_page: Callable[..., Page], robot: Robot, cell: Cell
+) -> None:
+    page = open_page(token=None)
+    page.click("#take")
+    page.wait_for_selector("#teleop-link.bad")
+    assert "401" in page.inner_text("#teleop-link")
+    assert robot.state()["authority"] == "policy"
+    anonymous = httpx.post(cell.launched["robot"].url + "/estop/reset", timeout=10)
+    assert anonymous.status_code == 401, (
+        "positive control for the open e-stop below: the reset needs the token"
+    )
+    page.click("#estop")  # stopping is everyone's right
+    robot.wait("latched", lambda s: s["estop_latched"], 3.0)
 
 
 SYNTHETIC_PAD = """

@@ -67,6 +67,9 @@ COMMANDS: dict[str, Command] = {
     "recorder": Command(
         "vlacell.recorder.main:main", "run the recorder service (MCAP episodes over HTTP, crash-safe)"
     ),
+    "security": Command(
+        "vlacell.tools.security:main", "make the cell's credentials (security init DIR: the HTTP token)"
+    ),
     "teleop": Command(
         "vlacell.tools.teleop:main", "drive the arm from a terminal's keyboard (no browser), with a deadman"
     ),

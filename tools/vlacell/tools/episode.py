@@ -17,7 +17,7 @@ from typing import Any
 
 from vlacell.contracts.ports import local_url
 from vlacell.tools.cli import say
-from vlacell.tools.web import check_http_url
+from vlacell.tools.web import auth_headers, check_http_url
 
 DEFAULT_URL = os.environ.get("VLACELL_RECORDER_URL", local_url("recorder"))
 
@@ -36,9 +36,8 @@ def call(url: str, method: str = "GET", body: dict[str, Any] | None = None, time
     ``ValueError`` for a URL that is not ``http://`` or ``https://``."""
     check_http_url(url)
     data = json.dumps(body).encode() if body is not None else None
-    request = urllib.request.Request(  # noqa: S310 - the scheme is checked above
-        url, data=data, method=method, headers={"content-type": "application/json"}
-    )
+    headers = {"content-type": "application/json", **auth_headers()}
+    request = urllib.request.Request(url, data=data, method=method, headers=headers)  # noqa: S310 - checked above
     try:
         with urllib.request.urlopen(request, timeout=timeout_s) as response:  # noqa: S310 - checked above
             return json.loads(response.read() or b"null")

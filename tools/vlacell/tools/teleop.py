@@ -43,7 +43,7 @@ from vlacell.core.bus import Bus
 from vlacell.core.logs import configure_logging
 from vlacell.core.settings import ServiceSettings, load_settings
 from vlacell.tools.cli import say
-from vlacell.tools.web import check_http_url
+from vlacell.tools.web import auth_headers, check_http_url
 
 #: key -> (control, value) of a :class:`PadFrame` (the console's keyboard layout)
 KEYS: dict[str, tuple[str, float]] = {
@@ -134,7 +134,7 @@ def set_authority(robot_url: str, authority: ControlAuthority, timeout_s: float 
     ``ValueError`` (refused)."""
     body = json.dumps({"authority": authority.value}).encode()
     url = f"{check_http_url(robot_url)}/authority"
-    headers = {"Content-Type": "application/json"}
+    headers = {"Content-Type": "application/json", **auth_headers()}
     request = urllib.request.Request(url, data=body, method="POST", headers=headers)  # noqa: S310 - checked
     try:
         with urllib.request.urlopen(request, timeout=timeout_s) as response:  # noqa: S310  # checked http(s)

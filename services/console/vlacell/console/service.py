@@ -78,6 +78,7 @@ class ConsoleService(Service):
     """See the module docstring."""
 
     name = "console"
+    protected_reads = (r"/api/episodes/[^/]+/mcap",)
 
     def __init__(self, settings: ConsoleSettings, http: httpx.AsyncClient | None = None) -> None:
         self.settings = settings
@@ -103,7 +104,9 @@ class ConsoleService(Service):
         self._runtime = runtime
         logging.getLogger("httpx").setLevel(logging.WARNING)  # not a line per /readyz poll
         if self.http is None:
-            self.http = httpx.AsyncClient(timeout=self.settings.http_timeout_s)
+            token = self.settings.token()  # the cell's token: the other control planes need it too
+            headers = {"authorization": f"Bearer {token}"} if token else {}
+            self.http = httpx.AsyncClient(timeout=self.settings.http_timeout_s, headers=headers)
             self._own_http = True
         bus = runtime.bus
         self._twist = bus.publisher(ROBOT_TWIST)

@@ -69,6 +69,7 @@ class RecorderService(Service):
     """See the module docstring."""
 
     name = "recorder"
+    protected_reads = (r"/episodes/[^/]+/mcap",)  # recordings hold camera images: the token downloads them
 
     def __init__(self, settings: RecorderSettings) -> None:
         self.settings = settings

@@ -8,13 +8,28 @@ const $ = (id) => document.getElementById(id);
 const state = { last: null, teleop: null, cameras: new Set(), gripper: "open", lastA: false, keys: new Set(),
   seq: 0, rateHz: 20, timer: null };
 
-async function api(method, path, body) {
+// The cell's access token (when its control planes need one): asked once, kept for this browser tab only.
+function token() { return sessionStorage.getItem("vlacell-token"); }
+function withToken(url) {
+  const t = token();
+  return t ? `${url}${url.includes("?") ? "&" : "?"}token=${encodeURIComponent(t)}` : url;
+}
+
+async function api(method, path, body, retried) {
   const init = { method, headers: {} };
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
   }
+  if (token()) init.headers.Authorization = `Bearer ${token()}`;
   const response = await fetch(path, init);
+  if (response.status === 401 && !retried) {
+    const entered = window.prompt("This cell needs its access token (the file `vlacell security init` wrote):");
+    if (entered) {
+      sessionStorage.setItem("vlacell-token", entered.trim());
+      return api(method, path, body, true);
+    }
+  }
   let data = null;
   try { data = await response.json(); } catch (e) { data = null; }
   if (!response.ok) {
@@ -139,7 +154,7 @@ async function refreshEpisodes() {
       }
       const link = document.createElement("td");
       if (ep.status !== "recording") {
-        link.append(Object.assign(document.createElement("a"), { href: `/api/episodes/${encodeURIComponent(ep.id)}/mcap`,
+        link.append(Object.assign(document.createElement("a"), { href: withToken(`/api/episodes/${encodeURIComponent(ep.id)}/mcap`),
           textContent: "download", download: `${ep.id}.mcap` }));
       }
       tr.append(link);
@@ -200,14 +215,15 @@ function linkChip(text, kind) { chip($("teleop-link"), text, kind); }
 
 function connect() {
   if (state.teleop && state.teleop.readyState <= 1) return;
-  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/teleop`;
+  const url = withToken(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/teleop`);
   const ws = new WebSocket(url);
   state.teleop = ws;
   state.seq = 0;
   linkChip("connecting", "warn");
   ws.onopen = () => linkChip("connected", "ok");
   ws.onclose = (event) => {
-    linkChip(event.code === 4409 ? `busy: ${event.reason}` : "not connected", event.code === 4409 ? "bad" : "");
+    const why = { 4409: `busy: ${event.reason}`, 4401: "refused: the access token is missing or wrong" }[event.code];
+    linkChip(why || "not connected", why ? "bad" : "");
     if (state.teleop === ws) state.teleop = null;
   };
   ws.onmessage = (event) => {
