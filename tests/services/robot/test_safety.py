@@ -23,7 +23,9 @@ from vlacell.robot.safety import (
     clamp_workspace,
     is_stale,
     joint_limit_guard,
+    joint_target_problem,
     limit_acceleration,
+    pose_target_problem,
     predicted_joint_velocities,
     ramp_to_zero,
     reject_non_finite,
@@ -707,3 +709,42 @@ def test_random_ticks_stay_finite_under_the_limits_and_never_leave_the_box(seed:
         if result.stopped and result.reasons[0] != "non-finite robot snapshot":
             assert norm(v) <= norm(previous.linear_mps) + 1e-12  # a stop never speeds up
         state = result.state
+
+
+@pytest.mark.parametrize(
+    ("position_m", "problem"),
+    [
+        ((0.5, 0.0, 0.3), None),
+        ((1.0, -1.0, 0.0), None),  # on the faces: inside
+        ((1.2, 0.0, 0.3), "x +1.200 m not in [-1.000, +1.000]"),
+        ((0.5, 0.0, -0.05), "z -0.050 m not in [+0.000, +1.200]"),
+        ((1.5, 1.5, 0.3), "x +1.500 m not in [-1.000, +1.000]; y +1.500 m not in [-1.000, +1.000]"),
+        ((NAN, 0.0, 0.3), "non-finite position"),
+    ],
+    ids=["inside", "on-faces", "beyond-x", "below-table", "two-axes", "nan"],
+)
+def test_pose_targets_outside_the_workspace_are_refused_with_the_axis(
+    position_m: tuple[float, float, float], problem: str | None
+) -> None:
+    got = pose_target_problem(position_m, LIMITS)
+    assert (got is None) if problem is None else (got is not None and problem in got)
+
+
+@pytest.mark.parametrize(
+    ("q", "problem"),
+    [
+        ((0.0, -1.5, 1.5, -1.5, -1.5, 0.0), None),
+        (
+            (0.0, -1.5, math.pi, -1.5, -1.5, 0.0),
+            "joint 2 +3.142 rad not in [-3.042, +3.042]",
+        ),  # in range, in margin
+        ((7.0, -1.5, 1.5, -1.5, -1.5, 0.0), "joint 0 +7.000 rad"),
+        ((0.0, -1.5, 1.5, -1.5, -1.5, INF), "non-finite position"),
+    ],
+    ids=["inside", "within-the-margin", "beyond-range", "inf"],
+)
+def test_joint_targets_outside_the_limits_less_the_margin_are_refused(
+    q: tuple[float, ...], problem: str | None
+) -> None:
+    got = joint_target_problem(q, LIMITS)
+    assert (got is None) if problem is None else (got is not None and problem in got)

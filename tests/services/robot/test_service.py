@@ -15,6 +15,7 @@ from vlacell.contracts.messages import (
     ControlMode,
     EpisodeEvent,
     EpisodeEventKind,
+    PoseCommand,
     encode,
     encoding_of,
 )
@@ -157,6 +158,28 @@ async def test_one_authority_at_a_time_and_the_arm_holds_when_it_changes(cell: C
     assert state.mode is ControlMode.HOLD and max(abs(v) for v in state.applied_linear_mps) < 1e-6
     assert (await cell.http("POST", "/authority", json={"authority": "console"})).status_code == 422
     events.put(EpisodeEvent(header=events.header(), episode_id="ep-h", kind=EpisodeEventKind.STOPPED))
+
+
+async def test_a_pose_target_outside_the_workspace_is_refused_with_the_reason_published(cell: Cell) -> None:
+    """Hostile but valid: a well-formed target 1.5 m away is refused (not driven to the workspace wall); the
+    reason shows in robot.state; the same command inside the workspace moves the arm (positive control)."""
+    await cell.authority("teleop")
+    start = await cell.latest()
+    pose = cell.bus.publisher(topic("robot.pose"))
+    await pose.wait_matched(timeout_s=10)
+    quat = start.tcp_orientation_xyzw
+    pose.put(PoseCommand(header=pose.header(), position_m=(1.5, 0.0, 0.35), orientation_xyzw=quat))
+    await asyncio.sleep(0.4)
+    state = await cell.latest()
+    assert state.mode is not ControlMode.POSE and max(abs(v) for v in state.applied_linear_mps) < 1e-6
+    assert any("outside the workspace (x +1.500 m" in r for r in state.safety_reasons), state.safety_reasons
+    metrics = (await cell.http("GET", "/metrics")).text
+    assert re.search(r'vlacell_robot_targets_refused_total\{[^}]*kind="pose"\} 1', metrics)
+    target = (start.tcp_position_m[0] + 0.03, start.tcp_position_m[1], start.tcp_position_m[2])
+    pose.put(PoseCommand(header=pose.header(), position_m=target, orientation_xyzw=quat))
+    await asyncio.sleep(0.3)
+    moving = await cell.latest()
+    assert moving.mode is ControlMode.POSE and moving.applied_linear_mps[0] > 0.0
 
 
 async def test_twin_publishes_cameras_scene_and_task(cell: Cell) -> None:

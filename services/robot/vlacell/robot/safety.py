@@ -246,6 +246,31 @@ def clamp_workspace(twist: Twist, tcp_position_m: Vector, dt_s: float, limits: S
     return (Twist(v, twist.angular_radps) if reasons else twist), reasons
 
 
+def pose_target_problem(position_m: Any, limits: SafetyLimits) -> str | None:
+    """Why a Cartesian pose target must be refused (not clamped into motion): its position (base frame, m) lies
+    outside the workspace box, where the arm would only be stopped at the wall. None when it is inside."""
+    p = _vector(position_m, (3,), "position_m")
+    if not np.all(np.isfinite(p)):
+        return "pose target refused: non-finite position"
+    low, high = np.array(limits.workspace_min_m), np.array(limits.workspace_max_m)
+    outside = [f"{axis} {p[i]:+.3f} m not in [{low[i]:+.3f}, {high[i]:+.3f}]"
+               for i, axis in enumerate("xyz") if not low[i] <= p[i] <= high[i]]  # fmt: skip
+    return f"pose target refused: outside the workspace ({'; '.join(outside)})" if outside else None
+
+
+def joint_target_problem(positions_rad: Any, limits: SafetyLimits) -> str | None:
+    """Why a joint target must be refused: a joint (rad) outside its range less ``joint_margin_rad``, where the
+    guard would only stop it at the margin. None when every joint is inside."""
+    q = _vector(positions_rad, (6,), "positions_rad")
+    if not np.all(np.isfinite(q)):
+        return "joint target refused: non-finite position"
+    margin = limits.joint_margin_rad
+    outside = [f"joint {i} {q[i]:+.3f} rad not in [{lo + margin:+.3f}, {hi - margin:+.3f}]"
+               for i, (lo, hi) in enumerate(zip(limits.joint_lower_rad, limits.joint_upper_rad, strict=True))
+               if not lo + margin <= q[i] <= hi - margin]  # fmt: skip
+    return f"joint target refused: outside the joint limits ({'; '.join(outside)})" if outside else None
+
+
 def predicted_joint_velocities(twist: Twist, jacobian: Vector) -> Vector:
     """Joint velocities (rad/s) for ``twist``: damped least squares ``J^T (J J^T + lambda^2 I)^-1 [v; w]``."""
     j = np.asarray(jacobian, dtype=np.float64)

@@ -58,6 +58,7 @@ from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime
 from vlacell.core.settings import ClockSource
+from vlacell.robot import safety
 from vlacell.robot.backends.base import RobotBackend, make_backend
 from vlacell.robot.control import ControlLoop, Tick
 from vlacell.robot.executor import ActionExecutor
@@ -91,6 +92,8 @@ class SimulatedCell(Protocol):
 HOLD_REFRESH_NS = 100_000_000
 #: this many chunks in a row with every step past on arrival make the robot unready (until one is queued)
 UNUSABLE_CHUNKS_UNREADY = 3
+#: how long a refused pose or joint target's reason stays in robot.state's safety_reasons (host ns)
+REFUSAL_SHOWN_NS = 2_000_000_000
 #: host seconds between two ``robot.info`` announcements
 INFO_PERIOD_S = 1.0
 
@@ -179,7 +182,13 @@ class RobotService(Service):
         self.last_unusable = ""
         self.authority = settings.authority
         self.commands_refused: dict[str, int] = {}  # command kind -> refused (another authority has the arm)
+        self.targets_refused: dict[
+            str, int
+        ] = {}  # pose / joint -> targets refused for lying outside the limits
         self._command_log = RateLimitedLog(log)
+        # the last refused target's reason and until when (host ns) it is shown in robot.state's safety_reasons;
+        # written on the event loop, read on the control thread (one tuple assignment: atomic)
+        self._refusal: tuple[str, int] | None = None
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -295,8 +304,18 @@ class RobotService(Service):
                 cmd.timeout_ms,
             )
 
+    def _refuse_target(self, kind: str, reason: str) -> None:
+        """A pose or joint target outside the limits: refused (never clamped into motion), counted, logged, and
+        its reason published in ``robot.state``'s ``safety_reasons`` for :data:`REFUSAL_SHOWN_NS`."""
+        self.targets_refused[kind] = self.targets_refused.get(kind, 0) + 1
+        self._refusal = (reason, self._host_clock.monotonic_ns() + REFUSAL_SHOWN_NS)
+        self._command_log.warning(f"target:{kind}", reason, kind=kind)
+
     def _on_pose(self, cmd: PoseCommand) -> None:
         if not self._teleop_allowed("pose"):
+            return
+        if (problem := safety.pose_target_problem(cmd.position_m, self.settings.limits)) is not None:
+            self._refuse_target("pose", problem)
             return
         self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
@@ -306,6 +325,9 @@ class RobotService(Service):
 
     def _on_joint(self, cmd: JointCommand) -> None:
         if not self._teleop_allowed("joint"):
+            return
+        if (problem := safety.joint_target_problem(cmd.positions_rad, self.settings.limits)) is not None:
+            self._refuse_target("joint", problem)
             return
         self._fresh_after_ns = None  # teleop takes over: stop asking the policy
         box = self._box()
@@ -536,6 +558,15 @@ class RobotService(Service):
 
     # -- publishing (control thread) -------------------------------------------------------------------
 
+    def _shown_refusal(self) -> tuple[str, ...]:
+        refusal = self._refusal
+        if refusal is None:
+            return ()
+        if self._host_clock.monotonic_ns() > refusal[1]:
+            self._refusal = None
+            return ()
+        return (refusal[0],)
+
     def _on_tick(self, tick: Tick) -> None:
         state, result = tick.state, tick.result
         pub = self._pubs["state"]
@@ -554,7 +585,7 @@ class RobotService(Service):
             applied_gripper_position_m=result.gripper_position_m,
             estop_latched=result.state.estop_reason is not None,
             protective_stop=state.protective_stop,
-            safety_reasons=tick.extra_reasons + result.reasons,
+            safety_reasons=tick.extra_reasons + result.reasons + self._shown_refusal(),
             applied_observation_stamp_ns=tick.observation_stamp_ns,
             authority=self.authority,
         )
@@ -692,11 +723,19 @@ class RobotService(Service):
         )
         for kind, count in sorted(self.commands_refused.items()):
             commands.add(count, kind=kind)
+        targets = Metric(
+            "vlacell_robot_targets_refused_total",
+            "counter",
+            "pose and joint targets outside the limits, by kind",
+        )
+        for kind, count in sorted(self.targets_refused.items()):
+            targets.add(count, kind=kind)
         authority = Metric("vlacell_robot_authority", "gauge", "1 for who has the arm now (policy, teleop)")
         for who in ControlAuthority:
             authority.add(1 if who is self.authority else 0, authority=str(who))
         return [
             commands,
+            targets,
             authority,
             ticks,
             chunks,
