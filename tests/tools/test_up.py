@@ -48,7 +48,7 @@ async def test_up_runs_an_episode_records_every_topic_and_stops_on_ctrl_c(
                                 str(tmp_path / "rec"), "--log-dir", str(tmp_path / "logs"), name="up")  # fmt: skip
     try:
         services = await asyncio.to_thread(wait_for_table, log, proc)
-        assert set(services) == {"robot", "camera", "policy", "recorder"}
+        assert set(services) == {"robot", "camera", "policy", "recorder", "console"}
         bus = Bus(BusSettings(connect=tuple(bus for _, bus in services.values()), multicast_scouting=False),
                   cell=cell, service="tester")  # fmt: skip
         await bus.open()

@@ -488,6 +488,9 @@ class EpisodeFile:
         self._schemas = dict(s.schemas)
         self._counts = dict(s.counts)
         self.metadata: dict[str, dict[str, str]] = {m.name: dict(m.metadata) for m in s.metadata}
+        #: messages skipped because an image they reference was in a damaged (or, recovered, dropped) chunk:
+        #: "<topic> at <log time>: <why>", filled while iterating
+        self.orphans: list[str] = []
         self._start = s.start_ns or 0
         self._end = s.end_ns or 0
 
@@ -625,12 +628,23 @@ class EpisodeFile:
             elif channel.id not in wanted:
                 continue
             elif role == ROLE_PRIMARY:
-                yield self._typed(channel, message, image)
+                try:
+                    yield self._typed(channel, message, image)
+                except RecordingError as exc:
+                    if not self._lost_chunks() or not isinstance(exc.__cause__, DecodeError):
+                        raise
+                    # Its image lay in a chunk that is gone: the message cannot be rebuilt exactly, so it is
+                    # left out and reported; everything else of the damaged file still reads.
+                    self.orphans.append(f"{channel.topic} at {message.log_time}: {exc.__cause__}")
             else:
                 encoding = channel.metadata.get(META_ENCODING, channel.message_encoding)
                 yield Recorded(
                     channel.topic, message.log_time, message.publish_time, None, bytes(message.data), encoding
                 )
+
+    def _lost_chunks(self) -> bool:
+        """Whether chunks of this recording are damaged, or were dropped when it was recovered."""
+        return bool(self.damage) or bool(self.metadata.get("vlacell.recovery", {}).get("dropped"))
 
     def _typed(self, channel: Channel, message: McapMessage, image: ImageLookup) -> Recorded:
         schema = channel.metadata.get(META_SCHEMA, "")

@@ -99,13 +99,14 @@ class Robot:
         raise AssertionError(f"the robot never got to: {what} (last state {self.state()})")
 
     def stop_time_s(self, act: Callable[[], None]) -> float:
-        """Seconds from ``act()`` until the robot applies no linear motion (polled every ~5 ms)."""
-        t0 = time.monotonic()
+        """Seconds from the end of ``act()`` (the browser has closed the page, dropped the socket, lost focus:
+        Playwright's own round trip to the browser is not the deadman's) until the robot applies no linear
+        motion, polled as fast as its HTTP answers."""
         act()
+        t0 = time.monotonic()
         while max(abs(v) for v in self.state()["applied_linear_mps"]) >= 1e-6:
             if time.monotonic() - t0 > 5.0:
                 raise AssertionError("the arm was still commanded to move 5 s later")
-            time.sleep(0.005)
         return time.monotonic() - t0
 
 
