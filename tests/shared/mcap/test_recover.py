@@ -141,8 +141,12 @@ def test_a_real_episode_with_a_damaged_chunk_keeps_everything_else(tmp_path: Pat
     # A message whose image records were written into the lost chunk (the chunk boundary fell between them) cannot
     # be rebuilt: it is left out and named, never made up; everything else after the damage is exact.
     orphaned = {int(o.split(" at ")[1].split(":")[0]) for o in episode.orphans}
-    assert len(orphaned) <= 1 and all("is not in the recording" in o for o in episode.orphans), episode.orphans
+    assert len(orphaned) <= 1 and all("is not in the recording" in o for o in episode.orphans), (
+        episode.orphans
+    )
     assert sum(n for _, _, n in ends) == len(want), "the chunk table counts every message"
-    assert got[before:] == [m for m in want[before + lost :] if m[1] not in orphaned], "and everything after it"
+    assert got[before:] == [m for m in want[before + lost :] if m[1] not in orphaned], (
+        "and everything after it"
+    )
     assert episode.metadata["vlacell.outcome"]["outcome"] == "success", "a finished episode stays as it ended"
     assert "chunk 2" in episode.metadata["vlacell.recovery"]["dropped"]
