@@ -10,10 +10,12 @@ that downloads and (with the policy extra) exports to a LeRobot dataset that loa
 
 from __future__ import annotations
 
+import asyncio
 import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -27,6 +29,8 @@ from playwright.sync_api import Browser, Page, sync_playwright
 
 from tests.conftest import REPO
 from vlacell.contracts.ports import SERVICES
+from vlacell.contracts.topics import ROBOT_STATE
+from vlacell.core.bus import Bus
 from vlacell.tools.launch import Cell, CellPlan
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
@@ -72,6 +76,48 @@ def browser() -> Iterator[Browser]:
         launched.close()
 
 
+class StateWatch:
+    """Every ``robot.state`` as it arrives on the bus, stamped with this process's monotonic clock on Zenoh's
+    delivery thread: the deadman's instrument (an HTTP poll adds the robot's event loop to what is timed)."""
+
+    def __init__(self, cell: Cell) -> None:
+        self.arrivals: list[tuple[float, tuple[float, float, float]]] = []
+        self._lock = threading.Lock()
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="state-watch", daemon=True)
+        self._thread.start()
+        self.bus = Bus(cell.bus_settings(), cell=cell.plan.cell, service="tester")
+        asyncio.run_coroutine_threadsafe(self.bus.open(), self._loop).result(30)
+        self.bus.subscribe(ROBOT_STATE, callback=self._arrived)
+
+    def _arrived(self, received: Any) -> None:
+        with self._lock:
+            self.arrivals.append((time.monotonic(), received.message.applied_linear_mps))
+
+    def first_still_after(self, t0: float, timeout_s: float = 5.0) -> float:
+        """Seconds from ``t0`` to the first state that arrived after it with no linear motion applied."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                hit = next((t for t, v in self.arrivals if t >= t0 and max(abs(x) for x in v) < 1e-6), None)
+            if hit is not None:
+                return hit - t0
+            time.sleep(0.01)
+        raise AssertionError(f"the arm was still commanded to move {timeout_s:.0f} s later")
+
+    def close(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.bus.close(), self._loop).result(30)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def watch(cell: Cell) -> Iterator[StateWatch]:
+    instrument = StateWatch(cell)
+    yield instrument
+    instrument.close()
+
+
 class Robot:
     """The robot's control plane, as the test's measuring instrument."""
 
@@ -97,17 +143,6 @@ class Robot:
                 return state
             time.sleep(0.02)
         raise AssertionError(f"the robot never got to: {what} (last state {self.state()})")
-
-    def stop_time_s(self, act: Callable[[], None]) -> float:
-        """Seconds from the end of ``act()`` (the browser has closed the page, dropped the socket, lost focus:
-        Playwright's own round trip to the browser is not the deadman's) until the robot applies no linear
-        motion, polled as fast as its HTTP answers."""
-        act()
-        t0 = time.monotonic()
-        while max(abs(v) for v in self.state()["applied_linear_mps"]) >= 1e-6:
-            if time.monotonic() - t0 > 5.0:
-                raise AssertionError("the arm was still commanded to move 5 s later")
-        return time.monotonic() - t0
 
 
 @pytest.fixture
@@ -208,18 +243,23 @@ def test_keyboard_teleop_moves_the_tcp_as_commanded_and_stops_on_release(
     ["close-page", "drop-socket", "lose-focus"],
 )
 def test_the_deadman_stops_the_arm_within_the_watchdog_time(
-    open_page: Callable[..., Page], robot: Robot, how: str, record_property: Callable[[str, object], None]
+    open_page: Callable[..., Page],
+    robot: Robot,
+    watch: StateWatch,
+    how: str,
+    record_property: Callable[[str, object], None],
 ) -> None:
     page = open_page()
     take_control(page, robot)
     page.keyboard.down("w")
     robot.wait("moving at the teleop speed", lambda s: s["applied_linear_mps"][0] > 0.9 * TELEOP_MPS, 3.0)
-    act = {
+    acts: dict[str, Callable[[], object]] = {
         "close-page": page.close,
         "drop-socket": lambda: page.evaluate("state.teleop.close()"),
         "lose-focus": lambda: page.evaluate("window.dispatchEvent(new Event('blur'))"),
-    }[how]
-    seconds = robot.stop_time_s(act)
+    }
+    acts[how]()  # returns once the browser has closed the page, dropped the socket or run the blur handler
+    seconds = watch.first_still_after(time.monotonic())
     record_property("stop_ms", round(seconds * 1000, 1))  # in the JUnit XML (--junitxml) for the figures
     # The console stops the arm at once: a zero twist that expires on arrival, so the robot's deadman stop (its
     # stop deceleration, 10 m/s^2: 15 ms from the teleop speed) follows on its next tick. Nothing waits for a timeout.
