@@ -173,6 +173,12 @@ def open_page(browser: Browser, cell: Cell) -> Iterator[Callable[..., Page]]:
     yield open_
     for context in contexts:
         context.close()
+    # the next test starts with no teleop link open: the console has noticed every closed socket
+    state_url = cell.launched["console"].url + "/api/state"
+    deadline = time.monotonic() + 10
+    while httpx.get(state_url, timeout=5).json()["teleop"]["connected"]:
+        assert time.monotonic() < deadline, "the console kept a closed page's teleop link"
+        time.sleep(0.05)
 
 
 def take_control(page: Page, robot: Robot) -> None:

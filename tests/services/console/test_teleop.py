@@ -101,7 +101,9 @@ def test_the_deadman_stops_a_link_that_went_quiet_once() -> None:
     assert deadman.check(101 * MS) is STOP
     assert deadman.check(200 * MS) is None, "stopped once"
     assert deadman.stops == 1
-    deadman.frame(PadFrame(seq=2), 300 * MS, SCALES)  # released: nothing moves, so nothing to stop later
+    assert (
+        deadman.frame(PadFrame(seq=2), 300 * MS, SCALES) is None
+    )  # at rest: nothing to send, nothing to stop
     assert deadman.check(1000 * MS) is None
 
 
@@ -113,7 +115,11 @@ def test_letting_go_of_a_moving_arm_is_a_stop_and_keeps_the_gripper_asked_for() 
     let_go = deadman.frame(PadFrame(seq=2, gripper="closed"), 50 * MS, SCALES)
     assert let_go == TeleopTwist(ZERO, ZERO, 0.0, stop=True) and deadman.stops == 1
     still = deadman.frame(PadFrame(seq=3, gripper="closed"), 100 * MS, SCALES)
-    assert still == TeleopTwist(ZERO, ZERO, 0.0), "held still afterwards: plain zero twists, not stops"
+    assert still is None, (
+        "held still afterwards: nothing (a zero twist would soften the robot's deadman stop)"
+    )
+    opened = deadman.frame(PadFrame(seq=4, gripper="open"), 150 * MS, SCALES)
+    assert opened == TeleopTwist(ZERO, ZERO, 0.025), "positive control: a gripper change is sent while still"
 
 
 def test_frames_out_of_order_are_dropped_and_release_always_stops() -> None:

@@ -187,7 +187,7 @@ async def run(settings: TeleopSettings, fd: int) -> int:
             scales = Scales(mapping.linear_scale_mps, mapping.angular_scale_radps, mapping.gripper_open_m,
                             mapping.gripper_closed_m, settings.speed_fraction)  # fmt: skip
             twist = deadman.frame(hold.frame(clock.monotonic_ns()), clock.monotonic_ns(), scales)
-            if twist is not None and (twist.moving or twist.stop or twist.gripper_position_m is not None):
+            if twist is not None:
                 send(twist)
             if state is not None:
                 p, stop = state.tcp_position_m, "E-STOP" if state.estop_latched else ""

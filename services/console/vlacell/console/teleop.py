@@ -144,10 +144,14 @@ class Deadman:
         self.last_frame_ns: int | None = None
         self.moving = False
         self.last_seq = -1
+        self.last_gripper_m: float | None = None  # the opening last sent (None: none yet)
         self.stops = 0  # zero twists sent because the operator let go, lost focus, or the link went quiet
 
     def frame(self, frame: PadFrame, now_ns: int, scales: Scales) -> TeleopTwist | None:
-        """The twist for ``frame`` at ``now_ns``; None for a frame older than one already applied (out of order)."""
+        """The twist to publish for ``frame`` at ``now_ns``, or None when there is nothing to send: a frame older
+        than one already applied (out of order), or the controls still at rest with the gripper as it was. Held
+        still, nothing is sent: a plain zero twist would replace the robot's deadman stop (its stop deceleration)
+        by an ordinary one (its gentler acceleration limit)."""
         if frame.seq <= self.last_seq:
             return None
         self.last_seq = frame.seq
@@ -155,9 +159,16 @@ class Deadman:
         twist = frame_twist(frame, scales)
         let_go = self.moving and not twist.moving
         self.moving = twist.moving
+        gripper_changed = (
+            twist.gripper_position_m is not None and twist.gripper_position_m != self.last_gripper_m
+        )
+        if twist.gripper_position_m is not None:
+            self.last_gripper_m = twist.gripper_position_m
         if let_go:
             self.stops += 1
             return TeleopTwist(ZERO, ZERO, twist.gripper_position_m, stop=True)
+        if not twist.moving and not gripper_changed:
+            return None
         return twist
 
     def check(self, now_ns: int) -> TeleopTwist | None:

@@ -213,7 +213,7 @@ $("estop-reset").addEventListener("click", async () => { try { await api("POST",
 
 function linkChip(text, kind) { chip($("teleop-link"), text, kind); }
 
-function connect() {
+function connect(attempt = 0) {
   if (state.teleop && state.teleop.readyState <= 1) return;
   const url = withToken(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/teleop`);
   const ws = new WebSocket(url);
@@ -222,9 +222,15 @@ function connect() {
   linkChip("connecting", "warn");
   ws.onopen = () => linkChip("connected", "ok");
   ws.onclose = (event) => {
+    if (state.teleop === ws) state.teleop = null;
+    // busy: another link is open, or this page's previous one is still closing: try again for a few seconds
+    if (event.code === 4409 && attempt < 10 && state.last && state.last.robot && state.last.robot.authority === "teleop") {
+      linkChip("waiting for the previous link to close", "warn");
+      setTimeout(() => connect(attempt + 1), 300);
+      return;
+    }
     const why = { 4409: `busy: ${event.reason}`, 4401: "refused: the access token is missing or wrong" }[event.code];
     linkChip(why || "not connected", why ? "bad" : "");
-    if (state.teleop === ws) state.teleop = null;
   };
   ws.onmessage = (event) => {
     try {
