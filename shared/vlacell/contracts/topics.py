@@ -119,6 +119,10 @@ class Topic[M: Message]:
     description: str
     #: the largest payload a subscriber accepts (bytes); a larger one is refused unread
     max_bytes: int = MAX_PAYLOAD_BYTES
+    #: the identities (services and tools, :data:`IDENTITIES`) that publish it; ``*``: anyone
+    publishers: frozenset[str] = frozenset()
+    #: ... and that subscribe to it (besides the recorder, which records the whole cell)
+    subscribers: frozenset[str] = frozenset()
 
     @property
     def placeholders(self) -> tuple[str, ...]:
@@ -216,6 +220,25 @@ class KeyFilter:
         return hit
 
 
+#: who may be on the cell's bus: the services, the operator's tools (teleop), and the tools that stand in for
+#: a service (replay republishes recordings; the evaluator plays recorder and robot for a replayed policy; eval and
+#: demo score twin episodes; bus-check and echo test the links); ``device`` is a networked camera publishing its
+#: own frames. Each names its bus session so, and will be the
+#: common name of its certificate.
+IDENTITIES: frozenset[str] = frozenset(
+    {"robot", "camera", "policy", "recorder", "console", "teleop", "replay", "evaluator", "eval", "demo",
+     "bus-check", "echo", "device"}
+)  # fmt: skip
+ANYONE = "*"
+
+
+def _who(*names: str) -> frozenset[str]:
+    unknown = set(names) - IDENTITIES - {ANYONE}
+    if unknown:
+        raise ValueError(f"unknown identities {sorted(unknown)} (known: {sorted(IDENTITIES)})")
+    return frozenset(names)
+
+
 def _table(*topics: Topic[Any]) -> dict[str, Topic[Any]]:
     names = [t.name for t in topics]
     paths = [t.path for t in topics]
@@ -230,6 +253,8 @@ CAMERA_DEVICE: Topic[CameraFrame] = Topic(
     CameraFrame,
     STREAM,
     "raw frames of one camera device (the twin's renderer or a networked camera), consumed by the camera service",
+    publishers=_who("robot", "device", "replay"),
+    subscribers=_who("camera"),
 )
 CAMERA_FRAMES: Topic[FrameSet] = Topic(
     "camera.frames",
@@ -237,6 +262,8 @@ CAMERA_FRAMES: Topic[FrameSet] = Topic(
     FrameSet,
     STREAM,
     "synchronised frame set of all cameras, published by the camera service at its output rate",
+    publishers=_who("camera", "replay"),
+    subscribers=_who("policy"),
 )
 ROBOT_STATE: Topic[RobotState] = Topic(
     "robot.state",
@@ -244,6 +271,8 @@ ROBOT_STATE: Topic[RobotState] = Topic(
     RobotState,
     CONTROL_STREAM,
     "measured joints, TCP pose, gripper, mode and safety status at the control rate",
+    publishers=_who("robot", "replay"),
+    subscribers=_who("policy", "console", "teleop"),
 )
 ROBOT_TWIST: Topic[TwistCommand] = Topic(
     "robot.twist",
@@ -253,6 +282,8 @@ ROBOT_TWIST: Topic[TwistCommand] = Topic(
     "Cartesian twist (+ optional gripper) commands: teleop (the console, vlacell teleop), tools; applied only "
     "while the robot gives teleop the arm",
     max_bytes=MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("console", "teleop"),
+    subscribers=_who("robot"),
 )
 ROBOT_POSE: Topic[PoseCommand] = Topic(
     "robot.pose",
@@ -261,6 +292,8 @@ ROBOT_POSE: Topic[PoseCommand] = Topic(
     COMMAND,
     "Cartesian pose targets",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("teleop"),
+    subscribers=_who("robot"),
 )
 ROBOT_JOINT: Topic[JointCommand] = Topic(
     "robot.joint",
@@ -269,6 +302,8 @@ ROBOT_JOINT: Topic[JointCommand] = Topic(
     COMMAND,
     "joint position targets",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("teleop"),
+    subscribers=_who("robot"),
 )
 ROBOT_GRIPPER: Topic[GripperCommand] = Topic(
     "robot.gripper",
@@ -277,6 +312,8 @@ ROBOT_GRIPPER: Topic[GripperCommand] = Topic(
     COMMAND,
     "gripper opening targets",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("teleop"),
+    subscribers=_who("robot"),
 )
 ROBOT_ESTOP: Topic[EstopCommand] = Topic(
     "robot.estop",
@@ -285,6 +322,8 @@ ROBOT_ESTOP: Topic[EstopCommand] = Topic(
     COMMAND,
     "latch the e-stop: anyone may send it; the robot acts on it ahead of everything queued",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who(ANYONE),
+    subscribers=_who("robot"),
 )
 ROBOT_CHUNK_REQUEST: Topic[ChunkRequest] = Topic(
     "robot.chunk_request",
@@ -293,6 +332,8 @@ ROBOT_CHUNK_REQUEST: Topic[ChunkRequest] = Topic(
     EVENT,
     "the robot's action executor asks the policy for a new chunk (queue below the threshold)",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("robot", "evaluator"),
+    subscribers=_who("policy"),
 )
 ROBOT_INFO: Topic[RobotInfo] = Topic(
     "robot.info",
@@ -301,6 +342,8 @@ ROBOT_INFO: Topic[RobotInfo] = Topic(
     EVENT,
     "what the robot is and how it scales normalised actions (about 1 Hz and at every episode start)",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("robot", "replay"),
+    subscribers=_who("policy", "console", "teleop"),
 )
 SIM_SCENE: Topic[SceneState] = Topic(
     "sim.scene",
@@ -308,9 +351,17 @@ SIM_SCENE: Topic[SceneState] = Topic(
     SceneState,
     STREAM,
     "twin only: ground-truth object poses (privileged: for the scripted expert, evaluation, recording)",
+    publishers=_who("robot", "replay"),
+    subscribers=_who("policy", "eval", "demo"),
 )
 SIM_TASK: Topic[TaskStatus] = Topic(
-    "sim.task", "sim/task", TaskStatus, STREAM, "twin only: task success signals (grasped, in box)"
+    "sim.task",
+    "sim/task",
+    TaskStatus,
+    STREAM,
+    "twin only: task success signals (grasped, in box)",
+    publishers=_who("robot", "replay"),
+    subscribers=_who("eval", "demo"),
 )
 POLICY_ACTIONS: Topic[ActionChunk] = Topic(
     "policy.actions",
@@ -319,6 +370,8 @@ POLICY_ACTIONS: Topic[ActionChunk] = Topic(
     COMMAND,
     "action chunks from the policy service, with the observation stamp and per-step target times",
     MAX_CHUNK_PAYLOAD_BYTES,
+    publishers=_who("policy"),
+    subscribers=_who("robot", "evaluator"),
 )
 POLICY_OBSERVATIONS: Topic[Observation] = Topic(
     "policy.observations",
@@ -326,6 +379,8 @@ POLICY_OBSERVATIONS: Topic[Observation] = Topic(
     Observation,
     STREAM,
     "the observation each action chunk was computed from (images, state vector, task), for recording",
+    publishers=_who("policy"),
+    subscribers=_who(),
 )
 EPISODE_EVENTS: Topic[EpisodeEvent] = Topic(
     "episode.events",
@@ -333,6 +388,8 @@ EPISODE_EVENTS: Topic[EpisodeEvent] = Topic(
     EpisodeEvent,
     EVENT,
     "episode started / stopped, published by the recorder",
+    publishers=_who("recorder", "evaluator"),
+    subscribers=_who("robot", "policy", "console"),
 )
 CELL_CLOCK: Topic[ClockTick] = Topic(
     "cell.clock",
@@ -341,10 +398,26 @@ CELL_CLOCK: Topic[ClockTick] = Topic(
     CONTROL_STREAM,
     "the cell's time when the twin's simulated clock is the cell's (published by the twin's robot service)",
     MAX_COMMAND_PAYLOAD_BYTES,
+    publishers=_who("robot"),
+    subscribers=_who(ANYONE),
 )
-DIAG_PING: Topic[Ping] = Topic("diag.ping", "diag/ping", Ping, EVENT, "bus round-trip check: requests")
+DIAG_PING: Topic[Ping] = Topic(
+    "diag.ping",
+    "diag/ping",
+    Ping,
+    EVENT,
+    "bus round-trip check: requests",
+    publishers=_who("bus-check"),
+    subscribers=_who("echo"),
+)
 DIAG_PONG: Topic[Ping] = Topic(
-    "diag.pong", "diag/pong", Ping, EVENT, "bus round-trip check: echoes of diag/ping"
+    "diag.pong",
+    "diag/pong",
+    Ping,
+    EVENT,
+    "bus round-trip check: echoes of diag/ping",
+    publishers=_who("echo"),
+    subscribers=_who("bus-check"),
 )
 
 #: the table: every topic of the cell by name

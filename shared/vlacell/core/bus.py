@@ -618,6 +618,14 @@ class Bus:
         self._raw_publishers.append(pub)
         return pub
 
+    def declared(self) -> tuple[frozenset[str], frozenset[str]]:
+        """The topics (by name) this session declared so far: (published, subscribed). What the topic table's
+        ``publishers`` / ``subscribers`` say of this identity is checked against it."""
+        return (
+            frozenset(p.topic.name for p in self._publishers),
+            frozenset(s.topic.name for s in self._subscriptions if isinstance(s, Subscription)),
+        )
+
     def counters(self) -> list[dict[str, Any]]:
         """Snapshots of every topic's counters (for /metrics)."""
         return [c.snapshot() for c in self._counters.values()]

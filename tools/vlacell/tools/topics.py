@@ -1,5 +1,6 @@
-"""``vlacell topics``: print the wire contract (key expressions, message types, schema versions, QoS, and the
-largest payload each topic's subscribers accept)."""
+"""``vlacell topics``: print the wire contract (key expressions, message types, schema versions, QoS, the
+largest payload each topic's subscribers accept, and who publishes and subscribes each; the recorder records
+every topic besides)."""
 
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "priority": t.qos.priority.value,
             "express": t.qos.express,
             "max_bytes": t.max_bytes,
+            "publishers": ",".join(sorted(t.publishers)),
+            "subscribers": ",".join(sorted(t.subscribers)) or "-",
             "description": t.description,
         }
         for t in TOPICS.values()
@@ -37,7 +40,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         sys.stdout.write(json.dumps(rows, indent=2) + "\n")
         return 0
-    cols = ["key", "message", "delivery", "depth", "congestion", "priority", "express", "max_bytes"]
+    cols = ["key", "message", "delivery", "depth", "congestion", "priority", "express", "max_bytes", "publishers",
+            "subscribers"]  # fmt: skip
     widths = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
     lines = ["  ".join(c.ljust(widths[c]) for c in cols)]
     lines += ["  ".join(str(r[c]).ljust(widths[c]) for c in cols) for r in rows]
