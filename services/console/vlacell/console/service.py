@@ -266,7 +266,7 @@ class ConsoleService(Service):
                     self._send(stop)
 
         watcher = asyncio.get_running_loop().create_task(watch())
-        told_policy = 0
+        ignored = 0  # this link's frames refused because the policy has the arm
         try:
             while True:
                 text = await receive()
@@ -297,10 +297,13 @@ class ConsoleService(Service):
                     continue
                 if not self._teleop_allowed():
                     self.frames_ignored += 1
-                    if self.frames_received - told_policy >= self.settings.teleop_rate_hz:
-                        told_policy = self.frames_received
+                    ignored += 1
+                    if (
+                        ignored % round(self.settings.teleop_rate_hz) == 0
+                    ):  # after a second of them, once a second
                         await send({"type": "error", "detail": "the policy has the arm: take control first"})
                     continue
+                ignored = 0
                 self._send(twist)
         finally:
             watcher.cancel()

@@ -77,6 +77,9 @@ function render(s) {
     const reasons = $("reasons");
     reasons.replaceChildren(...r.safety_reasons.map((t) => Object.assign(document.createElement("li"), { textContent: t })));
     const teleop = r.authority === "teleop";
+    if (teleop && state.teleop && state.teleop.readyState === 1 && $("teleop-link").className.includes("warn")) {
+      linkChip("connected", "ok");  // a warning from before the hand-over reached the robot no longer holds
+    }
     $("take").hidden = teleop;
     $("give").hidden = !teleop;
   }
