@@ -264,13 +264,7 @@ class RobotService(Service):
         are dropped, so nothing the previous authority sent moves it afterwards. Returns whether it changed."""
         if authority is self.authority:
             return False
-        dropped = self.executor.clear()
-        box = self._box()
-        with box.lock:
-            box.chunk_mode = False
-            box.hold = True
-        self._fresh_after_ns = None
-        self._awaiting_chunk = False
+        dropped = self._hold()
         previous, self.authority = self.authority, authority
         log.warning(f"authority: {previous} -> {authority}", extra={"steps_dropped": dropped})
         if authority is ControlAuthority.POLICY and self.episode_id is not None:
@@ -510,8 +504,9 @@ class RobotService(Service):
             elif loop.mode is ControlMode.CHUNK and self._chunk_owner and not alive.get(self._chunk_owner):
                 self._lost(f"the chunk's publisher ({self._chunk_owner}) vanished while its chunk ran")
 
-    def _lost(self, why: str) -> None:
-        self.owner_losses += 1
+    def _hold(self) -> int:
+        """Hold the arm (event loop): drop the queued chunk steps and teleop targets, stop asking the policy.
+        Returns the chunk steps dropped."""
         dropped = self.executor.clear()
         box = self._box()
         with box.lock:
@@ -519,6 +514,11 @@ class RobotService(Service):
             box.hold = True
         self._fresh_after_ns = None
         self._awaiting_chunk = False
+        return dropped
+
+    def _lost(self, why: str) -> None:
+        self.owner_losses += 1
+        dropped = self._hold()
         if self.settings.lockstep and self.loop is not None:
             self.loop.set_realtime(True)
         log.error(f"holding: {why}", extra={"steps_dropped": dropped})
