@@ -63,8 +63,10 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
-async def one_episode(cell: Cell, timeout_s: float) -> dict[str, Any]:
-    bus = Bus(cell.bus_settings(), cell=cell.plan.cell, service="bench")
+async def one_episode(cell: Cell, timeout_s: float, service: str = "bench") -> dict[str, Any]:
+    """One episode started on the bus as ``service`` (on the secure cell an identity that may start episodes
+    and watch the cell: ``recorder``)."""
+    bus = Bus(cell.bus_settings(), cell=cell.plan.cell, service=service)
     await bus.open()
     try:
         states = bus.subscribe(topic("robot.state"), depth=100_000, delivery=Delivery.LOSSLESS)

@@ -20,7 +20,11 @@ services:
     environment:
       VLACELL_CELL: ${VLACELL_CELL:-default}
       VLACELL_BUS__MODE: client
-      VLACELL_BUS__CONNECT: tcp/${VLACELL_WORKSTATION:?set VLACELL_WORKSTATION to the workstation's address}:7447
+      # mutual TLS to the workstation's router: its certificate must name that address (`vlacell security
+      # init deploy/secrets --san <address>` on the workstation; copy ca.pem, camera.pem, camera.key and
+      # http_token to this PC's deploy/secrets)
+      VLACELL_BUS__CONNECT: tls/${VLACELL_WORKSTATION:?set VLACELL_WORKSTATION to the workstation's address}:7447
+      VLACELL_BUS__CREDENTIALS: /run/secrets
       VLACELL_BUS__MULTICAST_SCOUTING: "false"
       VLACELL_BUS__SHARED_MEMORY: "false"
       VLACELL_LOG_LEVEL: ${VLACELL_LOG_LEVEL:-INFO}
@@ -35,7 +39,11 @@ services:
       - ${VLACELL_CAMERA_DEVICE:-/dev/video0}:/dev/video0
     group_add:
       - video
-    secrets: [http_token]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: camera_cert, target: camera.pem }
+      - { source: camera_key, target: camera.key }
     ports:
       - "${VLACELL_HTTP_BIND:-127.0.0.1}:8001:8001"
     healthcheck:
@@ -47,4 +55,10 @@ services:
 
 secrets:
   http_token:
-    file: ${VLACELL_HTTP_TOKEN_PATH:-./secrets/http_token}
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/http_token
+  ca:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/ca.pem
+  camera_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/camera.pem
+  camera_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/camera.key

@@ -5,10 +5,13 @@
 #   vlacell status --bus.mode client --bus.connect tcp/127.0.0.1:7447 --no-bus.multicast-scouting
 #   docker compose -f deploy/compose.yaml --profile real up -d --scale robot=0   # a real UR10e instead
 #
-# Every service is a Zenoh client of `router` (no multicast on Docker networks), in the cell named by
-# VLACELL_CELL. Control planes (/healthz, /readyz, /metrics, ...) are published on 127.0.0.1 only unless
-# VLACELL_HTTP_BIND says otherwise: they are unauthenticated and include e-stop reset. deploy/README.md has
-# the variables, the real robot, the edge/workstation split and the GPU notes.
+# First `vlacell security init deploy/secrets`: the cell's CA, one certificate per service and the bearer token.
+# Every service is a Zenoh client of `router` over mutual TLS, under its own certificate (no multicast on
+# Docker networks), in the cell named by VLACELL_CELL; the router lets each identity publish and subscribe only
+# its rows of the topic table (deploy/secrets/zenohd.json5, generated). Each container gets the CA, its own key
+# pair and the token, nothing else. Control planes (/healthz, /readyz, /metrics, ...) are published on
+# 127.0.0.1 only unless VLACELL_HTTP_BIND says otherwise; every mutating route needs the token. deploy/README.md
+# has the variables, the real robot, the edge/workstation split, the GPU notes and the security model.
 
 name: vlacell
 
@@ -17,18 +20,19 @@ name: vlacell
 x-cell-env: &cell-env
   VLACELL_CELL: ${VLACELL_CELL:-default}
   VLACELL_BUS__MODE: client
-  VLACELL_BUS__CONNECT: tcp/router:7447
+  VLACELL_BUS__CONNECT: tls/router:7447
+  # the CA and this service's own certificate and key (the secrets below, by service), for mutual TLS
+  VLACELL_BUS__CREDENTIALS: /run/secrets
   VLACELL_BUS__MULTICAST_SCOUTING: "false"
   VLACELL_BUS__SHARED_MEMORY: "false"
   VLACELL_LOG_LEVEL: ${VLACELL_LOG_LEVEL:-INFO}
   VLACELL_LOG_FORMAT: ${VLACELL_LOG_FORMAT:-json}
   # The control planes listen on 0.0.0.0 inside their containers, so they need the cell's bearer token (a
-  # service refuses to start without one): `vlacell security init deploy/secrets` writes it.
+  # service refuses to start without one).
   VLACELL_HTTP_TOKEN_FILE: /run/secrets/http_token
 
 x-service: &service
   restart: on-failure:5
-  secrets: [http_token]
   init: true
   stop_grace_period: 10s
   depends_on:
@@ -50,7 +54,12 @@ services:
     environment:
       RUST_LOG: ${VLACELL_ZENOH_LOG:-info}
     volumes:
-      - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
+      # written by `vlacell security init`: mutual TLS on 7447 and the topic table's access control
+      - ${VLACELL_SECRETS_DIR:-./secrets}/zenohd.json5:/etc/zenoh/router.json5:ro
+    secrets:
+      - { source: ca, target: ca.pem }
+      - { source: router_cert, target: router.pem }
+      - { source: router_key, target: router.key }
     ports:
       - "${VLACELL_ZENOH_BIND:-0.0.0.0}:7447:7447"
     healthcheck:
@@ -67,6 +76,11 @@ services:
     image: vlacell/robot:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: robot }
     command: ["robot"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: robot_cert, target: robot.pem }
+      - { source: robot_key, target: robot.key }
     environment:
       <<: *cell-env
       VLACELL_ROBOT_HTTP_HOST: 0.0.0.0
@@ -87,6 +101,11 @@ services:
     image: vlacell/robot:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: robot }
     command: ["robot"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: robot_cert, target: robot.pem }
+      - { source: robot_key, target: robot.key }
     # Host networking: no NAT between the 500 Hz RTDE loop and the controller. The router is then reached
     # on the host's published port.
     network_mode: host
@@ -94,7 +113,7 @@ services:
     restart: "no"
     environment:
       <<: *cell-env
-      VLACELL_BUS__CONNECT: tcp/127.0.0.1:7447
+      VLACELL_BUS__CONNECT: tls/127.0.0.1:7447
       VLACELL_ROBOT_HTTP_HOST: ${VLACELL_HTTP_BIND:-127.0.0.1}
       VLACELL_ROBOT_BACKEND__TYPE: ur_rtde
       # Empty when unset: the service then refuses to start ("backend.host: at least 1 character"). A
@@ -118,6 +137,11 @@ services:
     image: vlacell/camera:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: camera }
     command: ["camera"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: camera_cert, target: camera.pem }
+      - { source: camera_key, target: camera.key }
     environment:
       <<: *cell-env
       VLACELL_CAMERA_HTTP_HOST: 0.0.0.0
@@ -134,6 +158,11 @@ services:
     image: vlacell/policy:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: policy }
     command: ["policy"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: policy_cert, target: policy.pem }
+      - { source: policy_key, target: policy.key }
     environment:
       <<: *cell-env
       VLACELL_POLICY_HTTP_HOST: 0.0.0.0
@@ -158,6 +187,11 @@ services:
     image: vlacell/recorder:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: recorder }
     command: ["recorder"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: recorder_cert, target: recorder.pem }
+      - { source: recorder_key, target: recorder.key }
     environment:
       <<: *cell-env
       VLACELL_RECORDER_HTTP_HOST: 0.0.0.0
@@ -177,6 +211,11 @@ services:
     image: vlacell/console:${VLACELL_TAG:-latest}
     build: { context: .., dockerfile: Dockerfile, target: console }
     command: ["console"]
+    secrets:
+      - http_token
+      - { source: ca, target: ca.pem }
+      - { source: console_cert, target: console.pem }
+      - { source: console_key, target: console.key }
     environment:
       <<: *cell-env
       VLACELL_CONSOLE_HTTP_HOST: 0.0.0.0
@@ -195,5 +234,32 @@ volumes:
   hf-cache: {}
 
 secrets:
+  # `vlacell security init deploy/secrets` writes every one of them (keys and token mode 0600)
   http_token:
-    file: ${VLACELL_HTTP_TOKEN_PATH:-./secrets/http_token}
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/http_token
+  ca:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/ca.pem
+  router_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/router.pem
+  router_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/router.key
+  robot_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/robot.pem
+  robot_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/robot.key
+  camera_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/camera.pem
+  camera_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/camera.key
+  policy_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/policy.pem
+  policy_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/policy.key
+  recorder_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/recorder.pem
+  recorder_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/recorder.key
+  console_cert:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/console.pem
+  console_key:
+    file: ${VLACELL_SECRETS_DIR:-./secrets}/console.key

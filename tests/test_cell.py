@@ -1,5 +1,9 @@
 """The cell so far, end to end: router + robot (twin) + camera (twin device streams) + policy (scripted expert),
-each its own process on a routed Zenoh network; one episode started on the bus ends with the cube in the box."""
+each its own process on a routed Zenoh network; one episode started on the bus ends with the cube in the box.
+
+The secure path by default: the router listens with mutual TLS and enforces the topic table's access control,
+each service presents its own certificate, and the tester joins as the recorder (the identity that starts
+episodes and may watch the whole cell). One episode also runs on the plain routed network."""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import time
 import urllib.request
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -18,6 +23,7 @@ from vlacell.contracts.topics import topic
 from vlacell.core.bus import Bus
 from vlacell.core.settings import BusSettings, ZenohMode
 from vlacell.tools.buscheck import free_tcp_port
+from vlacell.tools.security import init
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -42,12 +48,31 @@ def robot_metric(port: int, name: str) -> float:
     raise AssertionError(f"{name} not in the robot's metrics")
 
 
+@dataclass(frozen=True)
+class CellOptions:
+    """How the test cell runs: extra policy arguments, and whether on the secure path."""
+
+    policy_args: tuple[str, ...] = ()
+    secure: bool = True
+
+
+@pytest.fixture(scope="module")
+def credentials(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The cell's CA, certificates and token (``vlacell security init``)."""
+    directory = tmp_path_factory.mktemp("credentials")
+    init(directory)
+    return directory
+
+
 @pytest.fixture
 async def running_cell(
-    endpoint: str, cell: str, processes: Processes, request: pytest.FixtureRequest
+    cell: str, processes: Processes, request: pytest.FixtureRequest, credentials: Path
 ) -> AsyncIterator[RunningCell]:
-    """The cell; ``request.param`` (indirect parametrisation) adds arguments to the policy's command line."""
-    policy_args: tuple[str, ...] = getattr(request, "param", ())
+    """The cell; ``request.param`` (indirect parametrisation) is its :class:`CellOptions`."""
+    options: CellOptions = getattr(request, "param", CellOptions())
+    policy_args = options.policy_args
+    endpoint = f"{'tls' if options.secure else 'tcp'}/127.0.0.1:{free_tcp_port()}"
+    secure = ["--bus.credentials", str(credentials)] if options.secure else []
     client = [
         "--cell",
         cell,
@@ -56,10 +81,11 @@ async def running_cell(
         "--bus.connect",
         endpoint,
         "--no-bus.multicast-scouting",
+        *secure,
     ]
     router_port = free_tcp_port()
     router, log = processes.start("-m", "vlacell.tools.cli", "router", "--cell", cell, "--bus.listen", endpoint,
-                                  "--http-port", str(router_port), name="router")  # fmt: skip
+                                  "--http-port", str(router_port), *secure, name="router")  # fmt: skip
     await asyncio.to_thread(wait_http, f"http://127.0.0.1:{router_port}/readyz", proc=router, log=log)
     ports = {name: free_tcp_port() for name in ("robot", "camera", "policy")}
     # The scripted expert plans for 0.15 m/s per unit of normalised action; the robot must scale alike.
@@ -69,8 +95,9 @@ async def running_cell(
                     "--config-file", "services/camera/vlacell/camera/examples/twin.yaml", name="camera")  # fmt: skip
     processes.start("-m", "vlacell.tools.cli", "policy", *client, "--http-port", str(ports["policy"]), *policy_args,
                     name="policy")  # fmt: skip
-    bus = Bus(BusSettings(mode=ZenohMode.CLIENT, connect=(endpoint,), multicast_scouting=False), cell=cell,
-              service="tester")  # fmt: skip
+    settings = BusSettings(mode=ZenohMode.CLIENT, connect=(endpoint,), multicast_scouting=False,
+                           credentials=credentials if options.secure else None)  # fmt: skip
+    bus = Bus(settings, cell=cell, service="recorder" if options.secure else "tester")
     await bus.open()
     try:
         for name, port in ports.items():
@@ -111,6 +138,12 @@ async def run_episode(cell_bus: Bus) -> int:
     return n_chunks
 
 
+@pytest.mark.parametrize(
+    "running_cell",
+    [CellOptions(secure=True), CellOptions(secure=False)],
+    indirect=True,
+    ids=["secure", "plain"],
+)
 async def test_one_episode_puts_the_cube_in_the_box(running_cell: RunningCell) -> None:
     await run_episode(running_cell.bus)
 
@@ -119,7 +152,7 @@ async def test_one_episode_puts_the_cube_in_the_box(running_cell: RunningCell) -
 SLOW_POLICY = ("--added-latency-ms", "250", "--runner", '{"type": "scripted", "chunk_size": 30}')
 
 
-@pytest.mark.parametrize("running_cell", [SLOW_POLICY], indirect=True, ids=["slow-policy"])
+@pytest.mark.parametrize("running_cell", [CellOptions(SLOW_POLICY)], indirect=True, ids=["slow-policy"])
 async def test_a_slow_policy_keeps_the_robot_queue_non_empty(running_cell: RunningCell) -> None:
     """Inference slower than a control period but faster than the chunk: the robot never runs dry."""
     port = running_cell.ports["robot"]

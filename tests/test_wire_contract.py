@@ -1,6 +1,7 @@
 """The topic table is the wire contract: every service, run as it starts, publishes and subscribes exactly what
 the table's ``publishers`` / ``subscribers`` say of its identity (the recorder records the whole cell besides).
-The router's access control is to be generated from the same rows, so a drift here would open or close a hole."""
+The router's access control is generated from the same rows (``vlacell.core.acl``), so a drift here would open
+or close a hole."""
 
 from __future__ import annotations
 

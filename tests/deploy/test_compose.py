@@ -8,6 +8,7 @@ compose config`` runs too where the compose plugin is installed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import importlib.metadata
 import json
@@ -16,6 +17,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import tomllib
 from collections.abc import Iterator
@@ -32,6 +34,7 @@ from pydantic import BaseModel
 from tests.conftest import REPO
 from vlacell.core.settings import CELL_WIDE_FIELDS, ServiceSettings
 from vlacell.tools.cli import COMMANDS
+from vlacell.tools.security import ROUTER_FILE, init
 
 DEPLOY = REPO / "deploy"
 FILES = ("compose.yaml", "compose.edge.yaml")
@@ -150,11 +153,27 @@ def settings_class(command: str) -> type[ServiceSettings]:
     pytest.fail(f"no ServiceSettings subclass with env_prefix {prefix!r} beside {module}")
 
 
+#: where the compose files mount the secrets inside a container
+SECRETS_MOUNT = "/run/secrets"
+
+
+@functools.cache
+def credentials_dir() -> Path:
+    """A real credentials directory standing in for the containers' ``/run/secrets`` (the settings read it)."""
+    directory = Path(tempfile.mkdtemp(prefix="vlacell-compose-secrets-"))
+    init(directory)
+    return directory
+
+
 def build_settings(command: str, env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> ServiceSettings:
+    """The service's settings from ``env``; paths under the secrets mount are read from
+    :func:`credentials_dir` instead (``env`` is changed alike, so comparisons with it still hold)."""
     for key in list(os.environ):
         if key.startswith("VLACELL_"):
             monkeypatch.delenv(key)
     for key, value in env.items():
+        if value.startswith(SECRETS_MOUNT):
+            value = env[key] = str(credentials_dir()) + value.removeprefix(SECRETS_MOUNT)
         monkeypatch.setenv(key, value)
     return settings_class(command)()
 
@@ -224,15 +243,21 @@ def test_router_image_is_the_zenoh_version_of_the_services() -> None:
     assert tag == importlib.metadata.version("eclipse-zenoh")
 
 
-def test_router_config_is_a_valid_zenoh_config_and_matches_its_health_check() -> None:
+def test_router_config_is_the_generated_one_and_matches_its_health_check() -> None:
     router = load("compose.yaml")["services"]["router"]
     command = router["command"]
     path = command[command.index("-c") + 1]
-    mounts = {v.split(":")[1]: v.split(":")[0] for v in router["volumes"]}
-    assert (DEPLOY / mounts[path]).resolve() == DEPLOY / "zenoh-router.json5"
-    config = zenoh.Config.from_file(str(DEPLOY / "zenoh-router.json5"))  # raises on unknown keys
+    mounts = {interpolate(v).split(":")[1]: interpolate(v).split(":")[0] for v in router["volumes"]}
+    assert mounts[path] == f"./secrets/{ROUTER_FILE}", "the router runs what `vlacell security init` wrote"
+    config = zenoh.Config.from_file(str(credentials_dir() / ROUTER_FILE))  # raises on unknown keys
     assert json.loads(config.get_json("mode")) == "router"
-    assert "tcp/0.0.0.0:7447" in json.loads(config.get_json("listen"))["endpoints"]
+    assert "tls/0.0.0.0:7447" in json.loads(config.get_json("listen"))["endpoints"]
+    tls = json.loads(config.get_json("transport/link/tls"))
+    assert tls["enable_mtls"] is True
+    targets = {f"{SECRETS_MOUNT}/{m['target']}" for m in router["secrets"]}
+    for key in ("root_ca_certificate", "listen_certificate", "listen_private_key"):
+        assert tls[key] in targets, f"the router's {key} {tls[key]} is not mounted ({sorted(targets)})"
+    assert json.loads(config.get_json("access_control/default_permission")) == "deny"
     assert any(p.endswith(":7447:7447") for p in router["ports"])
     rest = json.loads(config.get_json("plugins"))["rest"]["http_port"]
     test = router["healthcheck"]["test"]
@@ -299,6 +324,23 @@ def test_every_vlacell_variable_is_a_settings_field_and_arrives(
         assert expected in env, f"{file}:{name}: {expected} missing"
     assert settings.bus.mode.value == "client" and settings.bus.connect
     assert not settings.bus.multicast_scouting
+
+
+@pytest.mark.parametrize(("file", "name", "service"), SERVICES)
+def test_each_service_gets_the_ca_its_own_key_pair_and_the_token_only(
+    file: str, name: str, service: dict[str, Any]
+) -> None:
+    identity = command_of(service)[0]
+    env = environment(service)
+    assert env["VLACELL_BUS__CREDENTIALS"] == SECRETS_MOUNT
+    assert env["VLACELL_BUS__CONNECT"].startswith("tls/"), "every link beyond loopback is mutual TLS"
+    mounted = {m if isinstance(m, str) else m["target"] for m in service["secrets"]}
+    assert mounted == {"http_token", "ca.pem", f"{identity}.pem", f"{identity}.key"}, f"{file}:{name}"
+    declared = load(file)["secrets"]
+    for m in service["secrets"]:
+        source = m if isinstance(m, str) else m["source"]
+        target = m if isinstance(m, str) else m["target"]
+        assert interpolate(declared[source]["file"]) == f"./secrets/{target}", (file, source)
 
 
 def test_other_services_set_no_vlacell_variables() -> None:

@@ -222,12 +222,12 @@ class KeyFilter:
 
 #: who may be on the cell's bus: the services, the operator's tools (teleop), and the tools that stand in for
 #: a service (replay republishes recordings; the evaluator plays recorder and robot for a replayed policy; eval and
-#: demo score twin episodes; bus-check and echo test the links); ``device`` is a networked camera publishing its
-#: own frames. Each names its bus session so, and will be the
-#: common name of its certificate.
+#: demo score twin episodes; bus-check and echo test the links; status only watches who is alive); ``device`` is a
+#: networked camera publishing its own frames. Each names its bus session so, and it is the common name of its
+#: certificate on the secure path (``vlacell security init``; the router's access control, ``vlacell.core.acl``).
 IDENTITIES: frozenset[str] = frozenset(
     {"robot", "camera", "policy", "recorder", "console", "teleop", "replay", "evaluator", "eval", "demo",
-     "bus-check", "echo", "device"}
+     "bus-check", "echo", "device", "status"}
 )  # fmt: skip
 ANYONE = "*"
 

@@ -419,7 +419,7 @@ class Bus:
         if transport is None:
             from vlacell.core.zenoh_transport import ZenohTransport
 
-            transport = ZenohTransport(settings)
+            transport = ZenohTransport(settings, identity=service, cell=cell)
         self._transport: Transport = transport
         self._opened = False
         self._loop: asyncio.AbstractEventLoop | None = None

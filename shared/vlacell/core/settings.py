@@ -45,10 +45,21 @@ class ZenohMode(StrEnum):
 
 
 class BusSettings(BaseModel):
-    """How this process joins the Zenoh network.
+    """How this process joins the Zenoh network. Safe by default: see :mod:`vlacell.core.netpolicy`.
 
-    - ``listen`` / ``connect``: Zenoh endpoints such as ``tcp/127.0.0.1:7447`` or ``unixsock-stream/<path>``.
-    - ``multicast_scouting``: discover peers by UDP multicast (off for hermetic tests and routed deployments).
+    - ``listen`` / ``connect``: Zenoh endpoints such as ``tcp/127.0.0.1:7447``, ``tls/10.0.0.2:7447`` or
+      ``unixsock-stream/<path>``. No ``listen``: a peer listens on loopback (an ephemeral port; a router on
+      ``listen_port``), or on every interface with ``network``.
+    - ``network``: the one setting that opens this process to the network: the default listener moves from
+      loopback to every interface and multicast scouting comes on. It needs ``credentials``.
+    - ``credentials``: a directory made by ``vlacell security init``: the cell's CA (``ca.pem``) and this
+      identity's certificate and key (``<identity>.pem``, ``<identity>.key``). Every default endpoint is then
+      ``tls/`` with mutual authentication, and a router or peer filters every link by the table's access
+      control (:mod:`vlacell.core.acl`).
+    - ``identity``: whose certificate to present (default: the service's or tool's own name).
+    - ``insecure``: allow plain (unauthenticated) links beyond loopback: only on an isolated network you trust,
+      since any host that reaches them can command the arm.
+    - ``multicast_scouting``: discover peers by UDP multicast (default: on only with ``network``).
     - ``shared_memory``: let large payloads between processes on one host travel through shared memory.
     - ``lossless_block_timeout_ms``: how long a full lossless queue may hold back Zenoh's delivery thread before
       the message is counted as dropped and logged as an error.
@@ -59,7 +70,20 @@ class BusSettings(BaseModel):
     mode: ZenohMode = ZenohMode.PEER
     listen: Annotated[tuple[str, ...], NoDecode] = ()
     connect: Annotated[tuple[str, ...], NoDecode] = ()
-    multicast_scouting: bool = True
+    listen_port: int = Field(default=0, ge=0, le=65535, description="port of the default listener (0: any)")
+    network: bool = Field(
+        default=False, description="listen on every interface and scout (needs credentials)"
+    )
+    credentials: Path | None = Field(
+        default=None, description="a `vlacell security init` directory: mTLS + ACL"
+    )
+    identity: str | None = Field(default=None, description="certificate to present (default: own name)")
+    insecure: bool = Field(
+        default=False, description="allow plain links beyond loopback (trusted network only)"
+    )
+    multicast_scouting: bool = Field(
+        default=False, description="discover peers by multicast (on with network)"
+    )
     shared_memory: bool = True
     lossless_block_timeout_ms: int = Field(default=1000, gt=0, le=60_000)
     config_file: str | None = Field(default=None, description="a Zenoh JSON5 config file applied first")
@@ -86,60 +110,113 @@ class BusSettings(BaseModel):
         return value
 
     @model_validator(mode="after")
-    def _check_client(self) -> Self:
-        if self.config_file:
-            try:  # read the file now: a missing file or a conflict is a settings error, not a crash at start
-                self.zenoh_config()
-            except zenoh.ZError as exc:
-                raise ValueError(f"bus.config_file {self.config_file}: Zenoh refuses it: {exc}") from exc
-            return self
-        if self.mode is ZenohMode.CLIENT and not self.connect and not self.multicast_scouting:
+    def _check(self) -> Self:
+        if self.credentials is not None:
+            problem = credentials_problem(self.credentials, self.identity)
+            if problem:
+                raise ValueError(problem)
+        if not self.config_file and self.mode is ZenohMode.CLIENT and not self.connect and not self.scouting:
             raise ValueError("client mode needs a router to connect to: set bus.connect or enable scouting")
+        try:  # build it now: a missing file, a conflict or an exposure is a settings error, not a crash at start
+            self.zenoh_config(identity=self.identity, cell=None, check_files=False)
+        except zenoh.ZError as exc:
+            raise ValueError(f"bus.config_file {self.config_file}: Zenoh refuses it: {exc}") from exc
         return self
 
-    def zenoh_config(self) -> zenoh.Config:
-        """Build the Zenoh configuration. Raises ``zenoh.ZError`` if Zenoh refuses a value, and
-        :class:`BusConfigConflict` when a setting given explicitly contradicts the ``config_file``.
+    @property
+    def scouting(self) -> bool:
+        """Whether multicast scouting is on (explicitly, or because ``network`` is)."""
+        if "multicast_scouting" in self.model_fields_set:
+            return self.multicast_scouting
+        return self.network
+
+    @property
+    def secured(self) -> bool:
+        """Whether links use this cell's mutually authenticated TLS (``credentials`` is set)."""
+        return self.credentials is not None
+
+    def default_listen(self) -> tuple[str, ...]:
+        """The listener when ``listen`` is empty: none for a client; loopback (every interface with ``network``),
+        ``tls/`` with credentials, on ``listen_port``."""
+        if self.listen or self.mode is ZenohMode.CLIENT:
+            return self.listen
+        proto = "tls" if self.secured else "tcp"
+        host = "[::]" if self.network else "127.0.0.1"
+        return (f"{proto}/{host}:{self.listen_port}",)
+
+    def zenoh_config(
+        self, *, identity: str | None = None, cell: str | None = None, check_files: bool = True
+    ) -> zenoh.Config:
+        """Build the Zenoh configuration for ``identity`` (the certificate presented with ``credentials``) in
+        ``cell`` (the access control a router or peer enforces; ``None``: none).
+
+        Raises ``zenoh.ZError`` if Zenoh refuses a value, :class:`BusConfigConflict` when a setting given
+        explicitly contradicts the ``config_file``, :class:`BusExposureError` for a link that would be open to
+        the network unauthenticated, and ``ValueError`` for missing credential files (``check_files``).
 
         With a ``config_file``, the file is the base and is never silently overridden: a key the file sets (to
         anything but Zenoh's own default) keeps the file's value unless this setting was given explicitly (on
         the command line, in the environment, in code) with the same value; a setting given explicitly with
         another value is a conflict. Keys the file leaves alone get these settings (defaults included)."""
+        from vlacell.core import netpolicy
+
+        identity = identity or self.identity
+        values = self._zenoh_values(identity, cell, check_files)
         if not self.config_file:
             config = zenoh.Config()
-            for key, value in self._zenoh_values().items():
+            for key, value in values.items():
                 if value is not None:
                     config.insert_json5(key, json.dumps(value))
-            return config
-        config = zenoh.Config.from_file(self.config_file)
-        defaults = zenoh.Config()
-        for key, value in self._zenoh_values().items():
-            field = _ZENOH_FIELDS[key]
-            in_file = json.loads(config.get_json(key))
-            file_sets = in_file != json.loads(defaults.get_json(key))
-            explicit = field in self.model_fields_set
-            if file_sets and explicit and in_file != value:
-                raise BusConfigConflict(
-                    f"bus.{field} = {json.dumps(value)} contradicts {key} = {json.dumps(in_file)} in "
-                    f"{self.config_file}: drop one of them"
-                )
-            if not file_sets and value is not None:
-                config.insert_json5(key, json.dumps(value))
+        else:
+            config = zenoh.Config.from_file(self.config_file)
+            defaults = zenoh.Config()
+            for key, value in values.items():
+                field = _ZENOH_FIELDS.get(key)
+                in_file = json.loads(config.get_json(key))
+                file_sets = in_file != json.loads(defaults.get_json(key))
+                explicit = field is not None and field in self.model_fields_set
+                if file_sets and explicit and in_file != value:
+                    raise BusConfigConflict(
+                        f"bus.{field} = {json.dumps(value)} contradicts {key} = {json.dumps(in_file)} in "
+                        f"{self.config_file}: drop one of them"
+                    )
+                if file_sets and field is None and value is not None and in_file != value:
+                    raise BusConfigConflict(
+                        f"bus.credentials sets {key}, which {self.config_file} sets otherwise: drop one of them"
+                    )
+                if not file_sets and value is not None:
+                    config.insert_json5(key, json.dumps(value))
+        problem = netpolicy.exposure_problem(config, insecure=self.insecure)
+        if problem:
+            raise BusExposureError(problem)
         return config
 
-    def _zenoh_values(self) -> dict[str, Any]:
+    def _zenoh_values(self, identity: str | None, cell: str | None, check_files: bool) -> dict[str, Any]:
         """The Zenoh keys these settings decide, with their values (None: leave Zenoh's default)."""
-        return {
+        values: dict[str, Any] = {
             "mode": self.mode.value,
-            "listen/endpoints": list(self.listen) or None,
+            "listen/endpoints": list(self.default_listen()) or None,
             "connect/endpoints": list(self.connect) or None,
-            "scouting/multicast/enabled": self.multicast_scouting,
+            "scouting/multicast/enabled": self.scouting,
             "transport/shared_memory/enabled": self.shared_memory,
         }
+        if self.credentials is not None:  # without an identity (validating settings): the files are not read
+            values["transport/link/tls"] = tls_values(
+                self.credentials, identity or "identity", check_files=check_files and identity is not None
+            )
+            if cell is not None and self.mode is not ZenohMode.CLIENT:
+                from vlacell.core.acl import access_control
+
+                values["access_control"] = access_control(cell)
+        return values
 
 
 class BusConfigConflict(ValueError):
     """A bus setting given explicitly contradicts the Zenoh config file (the message names both)."""
+
+
+class BusExposureError(ValueError):
+    """A link would be open beyond loopback without authentication (the message says how to secure it)."""
 
 
 #: Zenoh key -> the :class:`BusSettings` field that decides it
@@ -150,6 +227,48 @@ _ZENOH_FIELDS = {
     "scouting/multicast/enabled": "multicast_scouting",
     "transport/shared_memory/enabled": "shared_memory",
 }
+
+#: the CA certificate in a credentials directory
+CA_FILE = "ca.pem"
+
+
+def credential_paths(directory: Path, identity: str) -> tuple[Path, Path, Path]:
+    """(CA certificate, ``identity``'s certificate, its private key) in a credentials directory."""
+    return directory / CA_FILE, directory / f"{identity}.pem", directory / f"{identity}.key"
+
+
+def credentials_problem(directory: Path, identity: str | None) -> str | None:
+    """Why ``directory`` cannot serve as credentials (missing CA, or ``identity``'s files), or None."""
+    if not (directory / CA_FILE).is_file():
+        return (
+            f"bus.credentials {directory}: no {CA_FILE} there (make the cell's credentials with "
+            f"`vlacell security init {directory}`)"
+        )
+    if identity is not None:
+        for path in credential_paths(directory, identity)[1:]:
+            if not path.is_file():
+                return f"bus.credentials {directory}: no {path.name} for identity {identity!r}"
+    return None
+
+
+def tls_values(directory: Path, identity: str, *, check_files: bool = True) -> dict[str, Any]:
+    """Zenoh's ``transport/link/tls`` for ``identity``: the cell CA as the only root, this identity's key pair on
+    both listeners and connectors, mutual authentication, server names verified. Raises ``ValueError`` when a
+    file is missing (``check_files``)."""
+    if check_files:
+        problem = credentials_problem(directory, identity)
+        if problem:
+            raise ValueError(problem)
+    ca, cert, key = (str(p.resolve()) for p in credential_paths(directory, identity))
+    return {
+        "root_ca_certificate": ca,
+        "listen_certificate": cert,
+        "listen_private_key": key,
+        "connect_certificate": cert,
+        "connect_private_key": key,
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
 
 
 class ClockSource(StrEnum):

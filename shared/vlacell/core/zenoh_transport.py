@@ -84,10 +84,17 @@ class ZenohPublisher:
 
 
 class ZenohTransport:
-    """One Zenoh session opened from :class:`~vlacell.core.settings.BusSettings`."""
+    """One Zenoh session opened from :class:`~vlacell.core.settings.BusSettings`.
 
-    def __init__(self, settings: BusSettings) -> None:
+    ``identity``: the certificate presented when the settings have credentials (the bus's service name);
+    ``cell``: the cell whose access control a router or peer enforces then."""
+
+    def __init__(
+        self, settings: BusSettings, *, identity: str | None = None, cell: str | None = None
+    ) -> None:
         self.settings = settings
+        self.identity = settings.identity or identity
+        self.cell = cell
         self._session: Any = None
         self._zid = ""
 
@@ -103,7 +110,11 @@ class ZenohTransport:
         if self._session is not None:
             raise TransportError("session already open")
         try:
-            self._session = zenoh.open(self.settings.zenoh_config())
+            config = self.settings.zenoh_config(identity=self.identity, cell=self.cell)
+        except ValueError as exc:  # credentials missing for this identity
+            raise TransportError(str(exc)) from exc
+        try:
+            self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise TransportError(f"cannot open Zenoh session ({self.settings.mode.value}): {exc}") from exc
         self._zid = str(self._session.zid())

@@ -31,7 +31,7 @@ from vlacell.contracts.messages import (
     encoding_of,
 )
 from vlacell.contracts.topics import topic
-from vlacell.core.bus import Bus
+from vlacell.core.bus import Bus, _wait_until
 from vlacell.tools.buscheck import free_tcp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
@@ -222,7 +222,10 @@ async def test_a_payload_over_its_topics_bound_is_refused_before_it_is_copied(
                            actions=np.zeros((1, 1), np.float32))  # fmt: skip
         pub.put(good)
         got = (await asyncio.wait_for(chunks.get(), 5)).message
-        assert got.header == good.header and chunks.get_nowait() is None
+        assert got.header == good.header
+        # the raw publisher sends at replay priority, the chunk at real-time: the chunk may overtake it
+        await _wait_until(lambda: chunks.counters.rejected > 0, 5, "the oversized payload's rejection")
+        assert chunks.get_nowait() is None
         assert chunks.counters.rejected == 1 and chunks.counters.bytes_received > 7_000_000
         assert "a payload of 7000000 bytes is over policy.actions's bound" in chunks.counters.last_rejection
     finally:

@@ -28,6 +28,7 @@ def test_precedence_cli_over_service_env_over_cell_env(monkeypatch: pytest.Monke
     monkeypatch.setenv("VLACELL_HTTP_PORT", "1111")  # not a cell-wide field: must be ignored
     monkeypatch.setenv("VLACELL_DEMO_HTTP_PORT", "2222")
     monkeypatch.setenv("VLACELL_BUS__CONNECT", "tcp/10.0.0.2:7447,tcp/10.0.0.3:7447")
+    monkeypatch.setenv("VLACELL_BUS__INSECURE", "true")  # plain links beyond loopback: explicitly
     monkeypatch.setenv("VLACELL_DEMO_RATE_HZ", "15")
     s = DemoSettings()
     assert (s.cell, s.http_port, s.rate_hz) == ("cellwide", 2222, 15.0)

@@ -7,6 +7,11 @@ over HTTP (the robot resets the twin to that scenario), follows ``sim.task`` unt
 ``--episode-timeout-s`` passes, and stops the episode with outcome success or failure. Everything lands in
 ``--out``: ``recordings/`` (one MCAP per episode), ``dataset/`` (LeRobot v3), ``logs/`` (one per service),
 ``summary.json``. Exit status 0 when every episode succeeded and the export worked, 1 otherwise.
+
+The cell runs on the secure path by default (``vlacell up --secure``): a router with mutual TLS and the topic
+table's access control, each service and this tool under its own certificate, every control plane behind the
+token; the credentials are made in ``--out``/credentials on first use. ``--plain``: the peer network of
+``vlacell up`` instead.
 """
 
 from __future__ import annotations
@@ -145,10 +150,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episode-timeout-s", type=float, default=90.0)
     parser.add_argument("--out", type=Path, default=Path("vlacell-demo"))
     parser.add_argument("--no-export", action="store_true")
+    parser.add_argument("--plain", action="store_true",
+                        help="the plain peer network on loopback instead of the secure cell (the default: "
+                             "mutual TLS, the router's access control and the HTTP token, with credentials "
+                             "made in OUT/credentials unless --secure names a directory)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
+    if args.plain and args.secure is not None:
+        parser.error("--plain and --secure contradict each other")
     out: Path = args.out.resolve()
+    if not args.plain and args.secure is None:
+        args.secure = out / "credentials"
     recordings, dataset = out / "recordings", out / "dataset"
     cell = Cell(plan_from(args, log_dir=out / "logs", recordings_dir=recordings, fixed_ports=False))
     started = time.monotonic()

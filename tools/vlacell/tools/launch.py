@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -93,6 +94,15 @@ class CellPlan:
     #: the twin's cameras: ``default`` (256 x 256 each, upright) or ``reference`` (the reference cell's 16:9
     #: sensors, the top one turned and put through the real rotate + crop pipeline)
     twin_cameras: str = "default"
+    #: a ``vlacell security init`` directory: the secure cell. A router (mutual TLS on loopback, the topic
+    #: table's access control) with every service its client under its own certificate, and every control
+    #: plane behind the directory's bearer token
+    credentials: Path | None = None
+
+    @property
+    def routed(self) -> bool:
+        """Whether a router is started (asked for, or the secure cell's)."""
+        return self.router or self.credentials is not None
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.services) - set(SERVICES) - set(OPTIONAL_SERVICES))
@@ -149,33 +159,46 @@ class Cell:
     def __init__(self, plan: CellPlan) -> None:
         self.plan = plan
         self.launched: dict[str, Launched] = {}
-        names = (["router"] if plan.router else []) + list(plan.services)
+        names = (["router"] if plan.routed else []) + list(plan.services)
         given = plan.bus_ports or {}
         self.bus_ports = {name: given.get(name) or free_tcp_port() for name in names}
 
     def endpoint(self, name: str) -> str:
-        return f"tcp/127.0.0.1:{self.bus_ports[name]}"
+        proto = "tls" if self.plan.credentials is not None else "tcp"
+        return f"{proto}/127.0.0.1:{self.bus_ports[name]}"
 
     def bus_settings(self) -> BusSettings:
-        """Settings for a tool's own session joining this cell's network (a client of the router, or a peer)."""
-        if self.plan.router:
+        """Settings for a tool's own session joining this cell's network (a client of the router, or a peer;
+        in the secure cell it presents the certificate of its own identity)."""
+        if self.plan.routed:
             return BusSettings(
-                mode=ZenohMode.CLIENT, connect=(self.endpoint("router"),), multicast_scouting=False
-            )
+                mode=ZenohMode.CLIENT, connect=(self.endpoint("router"),), multicast_scouting=False,
+                credentials=self.plan.credentials,
+            )  # fmt: skip
         return BusSettings(
             connect=tuple(self.endpoint(n) for n in self.plan.services), multicast_scouting=False
         )
 
+    def token_file(self) -> Path | None:
+        """The secure cell's bearer token file (None: the control planes are open on loopback)."""
+        if self.plan.credentials is None:
+            return None
+        from vlacell.tools.security import TOKEN_FILE
+
+        return self.plan.credentials / TOKEN_FILE
+
     def _bus_args(self, name: str, earlier: list[str]) -> list[str]:
+        secure = [] if self.plan.credentials is None else ["--bus.credentials", str(self.plan.credentials)]
         if name == "router":
-            return ["--bus.listen", self.endpoint("router")]
-        if self.plan.router:
+            return ["--bus.listen", self.endpoint("router"), *secure]
+        if self.plan.routed:
             return [
                 "--bus.mode",
                 "client",
                 "--bus.connect",
                 self.endpoint("router"),
                 "--no-bus.multicast-scouting",
+                *secure,
             ]
         args = ["--bus.mode", "peer", "--bus.listen", self.endpoint(name), "--no-bus.multicast-scouting"]
         if earlier:
@@ -185,10 +208,9 @@ class Cell:
     def start(self) -> None:
         """Start every process (router first). Raises :class:`CellError` if one exits at once."""
         self.plan.log_dir.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-               PARENT_ENV: str(os.getpid())}  # fmt: skip
+        env = self._env()
         started: list[str] = []
-        for name in (["router"] if self.plan.router else []) + list(self.plan.services):
+        for name in (["router"] if self.plan.routed else []) + list(self.plan.services):
             port = self.plan.http_ports.get(name) or free_tcp_port()
             urls = self._console_urls() if name == "console" else []
             argv = [sys.executable, "-m", "vlacell.tools.cli", name, "--cell", self.plan.cell, "--http-port", str(port),
@@ -201,9 +223,40 @@ class Cell:
                 proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)  # fmt: skip
             self.launched[name] = Launched(name, argv, proc, log_path, port)
-            if name != "router":
+            if name == "router":  # its clients give up at once when nothing listens yet
+                self._wait_listening(self.launched[name], self.bus_ports[name])
+            else:
                 started.append(name)
             log.info("started", extra={"service": name, "pid": proc.pid, "http_port": port})
+
+    @staticmethod
+    def _wait_listening(launched: Launched, port: int, timeout_s: float = 30.0) -> None:
+        """Wait until ``launched`` accepts TCP connections on ``port`` (loopback). Raises :class:`CellError`
+        when it exits first or ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if launched.proc.poll() is not None:
+                raise CellError(
+                    f"{launched.name} exited with {launched.proc.returncode}:\n{launched.log_tail()}"
+                )
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                return
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise CellError(
+                        f"{launched.name} does not listen on port {port} after {timeout_s:.0f} s:\n"
+                        f"{launched.log_tail()}"
+                    ) from None
+                time.sleep(0.05)
+
+    def _env(self) -> dict[str, str]:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+               PARENT_ENV: str(os.getpid())}  # fmt: skip
+        token = self.token_file()
+        if token is not None:
+            env["VLACELL_HTTP_TOKEN_FILE"] = str(token)
+        return env
 
     def _console_urls(self) -> list[str]:
         """The console's ``--<service>-url`` arguments: the control planes started before it."""
@@ -214,8 +267,7 @@ class Cell:
         """Start ``name`` again with the same command line (its log is appended to). Its bus endpoint is the
         same, so the others find it again. Raises ``KeyError`` for a service that was never started."""
         old = self.launched[name]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-               PARENT_ENV: str(os.getpid())}  # fmt: skip
+        env = self._env()
         normal_scheduling()  # the child inherits this thread's policy
         with old.log_path.open("ab") as sink:
             proc = subprocess.Popen(old.argv, stdin=subprocess.DEVNULL, stdout=sink, stderr=subprocess.STDOUT,

@@ -8,8 +8,9 @@ so that it has ``/healthz`` and ``/readyz`` like every other process of the cell
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import SettingsConfigDict
 
 from vlacell.contracts.ports import HTTP_PORTS, ZENOH_ROUTER_PORT
@@ -24,11 +25,18 @@ class RouterSettings(ServiceSettings):
     model_config = SettingsConfigDict(env_prefix="VLACELL_ROUTER_")
 
     bus: BusSettings = Field(
-        default=BusSettings(
-            mode=ZenohMode.ROUTER, listen=(f"tcp/0.0.0.0:{ZENOH_ROUTER_PORT}",), multicast_scouting=False
-        )
+        default=BusSettings(mode=ZenohMode.ROUTER, listen_port=ZENOH_ROUTER_PORT, multicast_scouting=False)
     )
     http_port: int = HTTP_PORTS["router"]
+
+    @field_validator("bus", mode="before")
+    @classmethod
+    def _router_bus(cls, value: Any) -> Any:
+        """Bus settings given in part (``--bus.listen ...``, the cell-wide ``VLACELL_BUS__*``) keep the router's
+        role, port and scouting defaults: the mode is always ``router`` (a cell-wide ``client`` is the services')."""
+        if isinstance(value, dict):
+            return {"listen_port": ZENOH_ROUTER_PORT, "multicast_scouting": False, **value, "mode": "router"}
+        return value
 
 
 class RouterService(Service):

@@ -4,7 +4,9 @@ Embedded Zenoh network (peers on loopback, no router, no docker), the MuJoCo twi
 cameras as camera sources, the scripted expert (or ``--policy-path DIR``) as policy, the recorder writing to
 ``--recordings-dir``, and the operator console (a web page: cameras, robot state, episodes, teleop, e-stop;
 ``--no-console`` leaves it out). ``--router`` adds a local router process (routed topology: the services are its
-clients). Ctrl-C (SIGINT), SIGTERM or SIGHUP stops every service (SIGINT each, SIGKILL after 5 s); the services
+clients). ``--secure DIR`` is the secure cell on loopback: the router with mutual TLS and the topic table's
+access control, every service its client under its own certificate, every control plane behind the token.
+Ctrl-C (SIGINT), SIGTERM or SIGHUP stops every service (SIGINT each, SIGKILL after 5 s); the services
 also die with this process when it is killed outright. A camera, policy, recorder or console that exits on its own is
 restarted with backoff (1, 2, 4, 8, 16 s; at most 5 times, like compose's ``on-failure``); the robot never is
 (a real arm's e-stop latch must not be cleared by a restart): when it exits, the cell stops, status 1.
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import threading
 from collections.abc import Sequence
@@ -44,8 +47,26 @@ def add_cell_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--twin-cameras", choices=("default", "reference"), default="default",
                         help="reference: the reference cell's 16:9 cameras, the top one through the real "
                              "rotate + crop pipeline (1280x720 renders: slow on a CPU)")  # fmt: skip
+    parser.add_argument("--secure", type=Path, metavar="DIR",
+                        help="the secure cell: mutual TLS and the router's access control with DIR's "
+                             "certificates, every control plane behind DIR's token (`vlacell security init "
+                             "DIR` runs first for whatever DIR lacks)")  # fmt: skip
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument("--ready-timeout-s", type=float, default=180.0)
+
+
+def prepare_credentials(directory: Path) -> Path:
+    """Make whatever ``directory`` lacks of the cell's credentials and point this process's own HTTP requests
+    at its token (``VLACELL_HTTP_TOKEN_FILE``). Returns the directory, absolute. Raises ``ValueError`` /
+    ``OSError`` when they cannot be made."""
+    from vlacell.tools.security import TOKEN_FILE, init
+
+    directory = directory.resolve()
+    written = init(directory)
+    if written:
+        say(f"credentials: wrote {len(written)} files in {directory}")
+    os.environ["VLACELL_HTTP_TOKEN_FILE"] = str(directory / TOKEN_FILE)
+    return directory
 
 
 def plan_from(
@@ -71,7 +92,12 @@ def plan_from(
     say(f"action mapping: {mapping.linear_scale_mps:g} m/s, {mapping.angular_scale_radps:g} rad/s per unit, "
         f"{mapping.frame} frame (from {source})")  # fmt: skip
     ports = dict(DEFAULT_HTTP_PORTS) if fixed_ports else {}
-    return CellPlan(cell=args.cell, router=args.router, http_ports=ports, log_dir=log_dir,
+    credentials = prepare_credentials(args.secure) if args.secure is not None else None
+    if credentials is not None:
+        say(
+            f"secure cell: mutual TLS + access control with {credentials}; HTTP token {credentials}/http_token"
+        )
+    return CellPlan(cell=args.cell, router=args.router, http_ports=ports, log_dir=log_dir, credentials=credentials,
                     recordings_dir=recordings_dir, extra_args={"policy": tuple(policy)} if policy else {},
                     log_level=args.log_level, action_mapping=mapping, twin_cameras=args.twin_cameras)  # fmt: skip
 
