@@ -29,8 +29,10 @@ from tests.tools.test_replay import _state
 from vlacell.contracts.messages import RobotState, encode
 from vlacell.contracts.topics import ROBOT_STATE, ROBOT_TWIST
 from vlacell.core.bus import Bus
+from vlacell.mcap.completeness import COMPLETENESS_METADATA, GapCounter
 from vlacell.mcap.reader import open_episode
 from vlacell.mcap.recover import recovered_name
+from vlacell.mcap.writer import EpisodeWriter
 from vlacell.tools import mcap_cmd, replay_cmd
 
 Main = Callable[[Sequence[str]], int]
@@ -285,3 +287,20 @@ async def test_a_damaged_vlacell_recording_replays_its_sound_part_and_says_so(
     assert len(got) == 300 - lost and f"sent {300 - lost} messages" in out
     recorded = [s.header.stamp_ns for s in states]
     assert [s.header.stamp_ns for s in got] == recorded[: ends[0][2]] + recorded[ends[0][2] + lost :]
+
+
+def test_mcap_info_says_what_a_recording_lacks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gaps = GapCounter()
+    for seq in (0, 1, 2, 6):
+        gaps.observe_seq("vlacell/c/robot/state from robot", seq)
+    with_record = tmp_path / "gaps.mcap"
+    with EpisodeWriter(with_record) as writer:
+        writer.add_metadata(COMPLETENESS_METADATA, gaps.metadata())
+    status, out, _ = run(capsys, mcap_cmd.main, "info", str(with_record))
+    assert status == 0
+    assert "  completeness: 3 messages missing: vlacell/c/robot/state from robot 3 of 7" in out.splitlines()
+    without = tmp_path / "old.mcap"
+    with EpisodeWriter(without):
+        pass
+    status, out, _ = run(capsys, mcap_cmd.main, "info", str(without))
+    assert status == 0 and "completeness: not recorded" in out

@@ -25,6 +25,8 @@ from vlacell.contracts.messages import EpisodeEvent, EpisodeEventKind, Message, 
 from vlacell.contracts.scenario import RandomScenario, ScenarioRequest
 from vlacell.contracts.topics import CAMERA_FRAMES, EPISODE_EVENTS, POLICY_ACTIONS, ROBOT_STATE, TOPICS
 from vlacell.core.bus import Bus, RawPublisher
+from vlacell.mcap.completeness import COMPLETENESS_METADATA, from_metadata
+from vlacell.mcap.reader import open_episode
 from vlacell.mcap.writer import EpisodeWriter, WriteError
 from vlacell.recorder.api import make_router
 from vlacell.recorder.service import RecorderService
@@ -111,6 +113,7 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
     assert done["messages"][keys["camera.frames"]] == 1
     assert done["messages"][keys["episode.events"]] == 2  # its own start and stop events
     assert done["raw"] == 1 and done["dropped"] == 0 and done["file_size_bytes"] > 0
+    assert done["missing"] == 0, "ten consecutive sequence numbers: nothing lacking"
     listing = (await client.get("/episodes")).json()
     assert listing["running"] is None and [e["id"] for e in listing["episodes"]] == [episode["id"]]
 
@@ -144,6 +147,36 @@ async def test_an_episode_over_http_records_every_topic(harness: Harness) -> Non
     assert json.loads(metadata["vlacell.episode"]["tags"]) == ["demo"]
     assert "vlacell" in json.loads(metadata["vlacell.episode"]["versions"])
     assert metadata["vlacell.outcome"]["outcome"] == "success"
+    completeness = from_metadata(metadata[COMPLETENESS_METADATA])
+    assert completeness.missing == 0 and completeness.unreadable == 1  # the junk payload
+    assert completeness.streams[f"{keys['robot.state']} from robot"].received == 10
+
+
+async def test_gaps_in_each_publisher_s_sequence_are_counted_and_recorded(harness: Harness) -> None:
+    """What Zenoh dropped before the recorder (DROP congestion) shows as skipped sequence numbers: the file and the
+    episode say how many messages each publisher's stream lacks; a restarted publisher is not a gap."""
+    response = await harness.client.post("/episodes", json={"task": "gaps"})
+    episode = response.json()
+    await asyncio.wait_for(harness.events.get(), 5)
+    for i in [0, 1, 2, 5, 6, 8, 9, 0, 1]:  # 3, 4 and 7 lost; then the robot service restarted
+        harness.raw["state"].put(*wire(robot_state(seq=i, stamp_ns=1_000 + i)))
+    for i in [0, 5, 5]:  # 1-4 lost, one duplicate
+        harness.raw["frames"].put(*wire(frame_set(seq=i)))
+    done = (await harness.client.post(f"/episodes/{episode['id']}/stop", json={"outcome": "failure"})).json()
+    assert done["missing"] == 3 + 4, done
+    path = harness.service.store.mcap_path(episode["id"])
+    reader = make_reader(io.BytesIO(path.read_bytes()))
+    record = {m.name: dict(m.metadata) for m in reader.iter_metadata()}[COMPLETENESS_METADATA]
+    completeness = from_metadata(record)
+    state = completeness.streams[f"{ROBOT_STATE.key(harness.cell)} from robot"]
+    frames = completeness.streams[f"{CAMERA_FRAMES.key(harness.cell)} from camera"]
+    assert (state.received, state.missing, state.restarts, state.duplicates) == (9, 3, 1, 0)
+    assert (frames.received, frames.missing, frames.restarts, frames.duplicates) == (3, 4, 0, 1)
+    assert completeness.missing == 7
+    assert completeness.summary().startswith(
+        f"7 messages missing: {CAMERA_FRAMES.key(harness.cell)} from camera 4 of 7"
+    )
+    assert open_episode(path).metadata[COMPLETENESS_METADATA] == record, "the reader sees the same record"
 
 
 async def test_api_errors_are_404_409_422(harness: Harness) -> None:

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from vlacell.mcap.completeness import COMPLETENESS_METADATA, from_metadata
 from vlacell.mcap.reader import EpisodeFile, RecordingError, open_episode
 from vlacell.mcap.recover import recover
 from vlacell.tools.cli import say
@@ -64,8 +65,16 @@ def info_lines(episode: EpisodeFile) -> list[str]:
             f"  attachment {a.name!r}: {a.media_type or '-'}, {a.size} bytes, log time {a.log_time_ns}, {crc}"
         )
     for record in scan.metadata:
+        if record.name == COMPLETENESS_METADATA:
+            try:
+                lines.append(f"  completeness: {from_metadata(dict(record.metadata)).summary()}")
+            except ValueError as exc:
+                lines.append(f"  completeness: unreadable ({exc})")
+            continue
         shown = ", ".join(f"{k}={v[:_VALUE_CHARS]}" for k, v in record.metadata.items() if k != "settings")
         lines.append(f"  metadata {record.name}: {shown}")
+    if scan.vlacell and not any(r.name == COMPLETENESS_METADATA for r in scan.metadata):
+        lines.append("  completeness: not recorded (an older or unfinished file)")
     lines += [f"  damage at byte {d.offset}: {d.what}" for d in scan.damage]
     if scan.stop:
         lines.append(f"  cut: {scan.stop}; readable up to byte {scan.valid_end}")

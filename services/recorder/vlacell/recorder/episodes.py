@@ -55,6 +55,8 @@ class EpisodeInfo(BaseModel):
     file_size_bytes: int = 0
     messages: dict[str, int] = Field(default_factory=dict)
     dropped: int = 0
+    #: messages missing from the publishers' sequence numbers (what the recording lacks, Zenoh's drops included)
+    missing: int = 0
     raw: int = 0
     error: str | None = None
 

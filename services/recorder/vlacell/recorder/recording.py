@@ -3,9 +3,10 @@
 :meth:`Recording.offer` runs on Zenoh's thread (the recorder's raw subscription callback): it filters by key and
 queues the sample, waiting at most ``block_timeout_s`` when the queue is full (backpressure on the bus) before it
 counts the sample as dropped and logs an error. The writer thread owns the :class:`EpisodeWriter`: it writes
-every sample with its receive time (wall clock ns) as log time, flushes whenever the flush interval passed (also
-while the bus is quiet) and, on a disk error, stops writing, keeps the reason and discards what follows (the
-episode is then failed; the service stays up). :meth:`finish` ends the episode: metadata, summary, footer.
+every sample with its receive time (wall clock ns) as log time, counts each publisher's sequence gaps
+(:mod:`vlacell.mcap.completeness`), flushes whenever the flush interval passed (also while the bus is quiet) and,
+on a disk error, stops writing, keeps the reason and discards what follows (the episode is then failed; the
+service stays up). :meth:`finish` ends the episode: metadata (the gaps included), summary, footer.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 from vlacell.core.bus import RawSample
 from vlacell.core.logs import RateLimitedLog
+from vlacell.mcap.completeness import COMPLETENESS_METADATA, GapCounter
 from vlacell.mcap.writer import EpisodeWriter, WriteError
 
 log = logging.getLogger(__name__)
@@ -34,6 +36,8 @@ class RecordingStats:
     dropped: int
     raw: int
     error: str | None
+    #: messages missing from the publishers' sequences (Zenoh's drops and this queue's), per the gap counter
+    missing: int = 0
 
 
 class Recording:
@@ -60,6 +64,7 @@ class Recording:
         self.dropped = 0
         self._drop_lock = threading.Lock()
         self.error: str | None = None
+        self.gaps = GapCounter()  # the writer thread's
 
     def start(self, on_error: Callable[[str], None] | None = None) -> None:
         """Start the writer thread; ``on_error(reason)`` is called (on that thread) once if writing fails."""
@@ -104,12 +109,14 @@ class Recording:
             except queue.Empty:
                 item = None
             if item is _STOP:
+                self._write_completeness()
                 return
             if self.error is not None:
                 continue  # failed: discard until finish()
             try:
                 if isinstance(item, RawSample):
                     writer.write(item.key, item.payload, item.encoding, item.received_wall_ns)
+                    self.gaps.observe(item.key, item.payload)
                 elif isinstance(item, tuple):
                     writer.add_metadata(item[1], item[2])
                 else:
@@ -121,6 +128,22 @@ class Recording:
                 log.exception("recording failed", extra={"path": str(writer.path), "error": self.error})
                 if self._on_error is not None:
                     self._on_error(self.error)
+
+    def _write_completeness(self) -> None:
+        """Writer thread, after the last message: what the recording lacks (:mod:`vlacell.mcap.completeness`)."""
+        if self.error is not None:
+            return
+        try:
+            self.writer.add_metadata(COMPLETENESS_METADATA, self.gaps.metadata())
+        except WriteError as exc:
+            self.error = str(exc)
+            log.error(
+                "completeness record not written", extra={"path": str(self.writer.path), "error": str(exc)}
+            )
+        if self.gaps.missing:
+            log.warning(
+                "recording has gaps", extra={"path": str(self.writer.path), "missing": self.gaps.missing}
+            )
 
     def finish(self, outcome_metadata: Mapping[str, str] | None, timeout_s: float = 30.0) -> RecordingStats:
         """Stop accepting, write what is queued, add ``outcome_metadata``, close the file. Blocking: call off the
@@ -140,4 +163,4 @@ class Recording:
         except WriteError as exc:
             self.error = self.error or str(exc)
         return RecordingStats(dict(self.writer.counts), self.writer.bytes_written, self.dropped,
-                              self.writer.raw_count, self.error)  # fmt: skip
+                              self.writer.raw_count, self.error, self.gaps.missing)  # fmt: skip

@@ -220,8 +220,8 @@ class RecorderService(Service):
             size = path.stat().st_size if path.exists() else 0
             info = current.model_copy(update={
                 "status": status, "outcome": outcome, "notes": notes, "stopped_ns": stopped,
-                "messages": stats.messages, "file_size_bytes": size, "dropped": stats.dropped, "raw": stats.raw,
-                "error": error})  # fmt: skip
+                "messages": stats.messages, "file_size_bytes": size, "dropped": stats.dropped,
+                "missing": stats.missing, "raw": stats.raw, "error": error})  # fmt: skip
             self.current, self.recording = None, None
             self.episodes_recorded += 1
             await asyncio.to_thread(self._save_quietly, info)

@@ -24,6 +24,7 @@ from vlacell.contracts.messages.codec import (
     encode,
     encoding_of,
     parse_encoding,
+    peek_header,
 )
 from vlacell.contracts.messages.diag import Ping
 from vlacell.contracts.messages.episode import EpisodeEvent, EpisodeEventKind, Outcome
@@ -79,6 +80,7 @@ __all__ = [
     "encoding_of",
     "lookup",
     "parse_encoding",
+    "peek_header",
     "register",
     "registered",
 ]

@@ -187,6 +187,27 @@ def decode_as[M: Message](cls: type[M], payload: bytes | bytearray | memoryview)
         raise DecodeError(f"{cls.SCHEMA} v{cls.VERSION}: the body nests too deep to validate") from exc
 
 
+def peek_header(payload: bytes | bytearray | memoryview) -> tuple[str, int, int]:
+    """``(source, seq, stamp_ns)`` of a payload's header, read from the JSON body alone (no blob, no model
+    validation: what the recorder needs to count a publisher's gaps). Raises :class:`DecodeError` when the
+    framing or the header is malformed."""
+    buf = memoryview(payload).cast("B")
+    if buf.nbytes < _PREFIX.size:
+        raise DecodeError(f"payload of {buf.nbytes} bytes is shorter than the {_PREFIX.size}-byte prefix")
+    magic, length = _PREFIX.unpack_from(buf)
+    if magic != MAGIC or _PREFIX.size + length > buf.nbytes:
+        raise DecodeError("not a vlacell payload (bad magic or body length)")
+    try:
+        doc = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + length]))
+        header = doc["body"]["header"]
+        source, seq, stamp = header["source"], header["seq"], header["stamp_ns"]
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise DecodeError(f"no readable header: {str(exc)[:200]}") from exc
+    if not isinstance(source, str) or type(seq) is not int or type(stamp) is not int:
+        raise DecodeError("header fields of the wrong type")
+    return source, seq, stamp
+
+
 def decode(payload: bytes | bytearray | memoryview, encoding: str) -> Message:
     """Parse a payload whose class is named by its encoding.
 
