@@ -1,9 +1,12 @@
-"""``vlacell mcap info FILE`` and ``vlacell mcap recover FILE``: any MCAP file, vlacell's or not.
+"""``vlacell mcap info FILE``, ``vlacell mcap latency FILE`` and ``vlacell mcap recover FILE``.
 
 ``info`` describes the file: profile and library, whether it is whole, its channels (topic, message encoding,
 schema name and encoding, message count, vlacell role), the log-time range, attachments, metadata and every
 damaged record. Exit 0 for a whole and sound file, 1 for a cut or damaged one (what is readable is still
 shown), 2 for a file that is missing or not MCAP.
+
+``latency`` follows every action chunk of a vlacell recording from its camera capture to the first motor
+command stage by stage (:mod:`vlacell.tools.latency`): a table of p50 / p90 / p99 / mean, ``--json``, ``--png``.
 
 ``recover`` writes the sound part of a cut or damaged file as a whole one (:func:`vlacell.mcap.recover.recover`):
 next to it as ``<stem>.recovered.mcap`` unless ``--out`` or ``--in-place`` says otherwise; a sound file is
@@ -20,6 +23,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from vlacell.contracts.messages import ActionChunk, FrameSet, RobotState
 from vlacell.mcap.completeness import COMPLETENESS_METADATA, from_metadata
 from vlacell.mcap.reader import EpisodeFile, RecordingError, open_episode
 from vlacell.mcap.recover import recover
@@ -86,6 +90,10 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="action", required=True)
     info = sub.add_parser("info", help="channels, schemas, counts, time range, attachments, metadata, damage")
     info.add_argument("file", type=Path)
+    lat = sub.add_parser("latency", help="capture -> first motor command per chunk, stage by stage")
+    lat.add_argument("file", type=Path)
+    lat.add_argument("--png", type=Path, help="also draw the chain of every chunk (needs matplotlib)")
+    lat.add_argument("--json", action="store_true", help="the figures and every chunk's chain as JSON")
     rec = sub.add_parser("recover", help="write the sound part of a cut or damaged file as a whole file")
     rec.add_argument("file", type=Path)
     where = rec.add_mutually_exclusive_group()
@@ -101,6 +109,34 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _latency(args: argparse.Namespace) -> int:
+    """``latency``: follow every chunk of the file (see :mod:`vlacell.tools.latency`). Raises
+    :class:`RecordingError` for an unreadable file."""
+    from vlacell.tools import latency
+
+    episode = open_episode(args.file)
+    keys = {k for k, schema in episode.key_schemas().items()
+            if schema in (FrameSet.SCHEMA, ActionChunk.SCHEMA, RobotState.SCHEMA)}  # fmt: skip
+    report = latency.chains(r.message for r in episode.iter_messages(keys) if r.message is not None)
+    if args.json:
+        say(latency.report_json(report))
+    else:
+        for line in latency.table(report):
+            say(line)
+    if not report.chains:
+        say(f"error: no chunk of {args.file} could be followed from capture to an applied step", err=True)
+        return 1
+    if args.png is not None:
+        try:
+            latency.timeline_png(report, args.png)
+        except ImportError as exc:
+            say(f"error: --png needs matplotlib (the eval extra): {exc}", err=True)
+            return 1
+        if not args.json:
+            say(f"timeline: {args.png}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """See the module docstring."""
     parser = _parser()
@@ -114,6 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for line in info_lines(episode):
                 say(line)
             return 0 if episode.scan.sound else 1
+        if args.action == "latency":
+            return _latency(args)
         report = recover(args.file, args.out, in_place=args.in_place, keep_original=args.keep_original,
                          overwrite=args.force)  # fmt: skip
     except RecordingError as exc:
