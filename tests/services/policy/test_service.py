@@ -394,3 +394,47 @@ def test_runner_and_mapping_files_configure_the_policy(tmp_path: Path) -> None:
         PolicySettings(runner_file=tmp_path / "bad.yaml")
     with pytest.raises(ValueError, match="cannot read"):
         PolicySettings(mapping_file=tmp_path / "missing.yaml")
+
+
+@pytest.mark.lerobot
+@pytest.mark.usefixtures("one_torch_thread")
+@pytest.mark.parametrize(
+    "wait_ms", [500.0, 0.0], ids=["waits-for-the-next", "positive-control-serves-the-old"]
+)
+async def test_a_request_waits_for_the_next_frame_set_when_the_newest_is_old(
+    cell: str, wait_ms: float
+) -> None:
+    """The chunk's first step is due one step after its capture: computed from a frame set that arrived a while
+    ago, it reaches the robot after that time. So the service takes the next frame set (bounded wait)."""
+    settings = PolicySettings(cell=cell, http_port=0, runner={"type": "random", "chunk_size": 30},
+                              fresh_frame_wait_ms=wait_ms, retry_interval_ms=5000)  # fmt: skip
+    async with make_harness(settings) as harness:
+        old = harness.inputs()
+        await asyncio.sleep(0.1)  # well past fresh_frame_age_ms
+        harness.episode(EpisodeEventKind.STARTED)
+        await asyncio.sleep(0.1)
+        new = harness.inputs()
+        chunk = await harness.chunk(10)
+        if wait_ms:
+            assert chunk.observation_stamp_ns == new and harness.service.fresh_waits == 1
+        else:
+            assert chunk.observation_stamp_ns == old and harness.service.fresh_waits == 0
+        metrics = (await harness.client.get("/metrics")).text
+        name = "vlacell_policy_fresh_frame_waits_total{"
+        arrived = [ln for ln in metrics.splitlines() if ln.startswith(name) and 'result="arrived"' in ln]
+        assert len(arrived) == 1 and arrived[0].endswith(f" {1 if wait_ms else 0}"), arrived
+
+
+@pytest.mark.lerobot
+@pytest.mark.usefixtures("one_torch_thread")
+async def test_the_wait_for_a_fresh_frame_set_is_bounded(cell: str) -> None:
+    settings = PolicySettings(cell=cell, http_port=0, runner={"type": "random", "chunk_size": 30},
+                              fresh_frame_wait_ms=100.0, retry_interval_ms=5000)  # fmt: skip
+    async with make_harness(settings) as harness:
+        old = harness.inputs()
+        await asyncio.sleep(0.1)
+        started = time.monotonic()
+        harness.episode(EpisodeEventKind.STARTED)
+        chunk = await harness.chunk(10)  # no new frame set comes: the old one is served after the bound
+        assert chunk.observation_stamp_ns == old and harness.service.fresh_timeouts == 1
+        assert 0.09 < time.monotonic() - started < 2.0

@@ -132,6 +132,9 @@ def _latency(args: argparse.Namespace) -> int:
         except ImportError as exc:
             say(f"error: --png needs matplotlib (the eval extra): {exc}", err=True)
             return 1
+        except OSError as exc:
+            say(f"error: cannot write {args.png}: {exc}", err=True)
+            return 1
         if not args.json:
             say(f"timeline: {args.png}")
     return 0

@@ -45,6 +45,7 @@ from vlacell.contracts.topics import (
     topic,
 )
 from vlacell.core.bus import Publisher, Subscription
+from vlacell.core.cellclock import CellClock
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.logs import RateLimitedLog
 from vlacell.core.metrics import Metric
@@ -143,6 +144,8 @@ class PolicyService(Service):
         self._episode_owner = ""
         self.chunks_in_generation = 0
         self.chunks_published = self.requests = self.discarded = 0
+        #: inferences that waited for a fresh frame set (and got one / gave up after fresh_frame_wait_ms)
+        self.fresh_waits = self.fresh_timeouts = 0
         self.rejections: Counter[str] = Counter()
         self.last_rejection = ""
         self._last_rejected: tuple[str, int | None] | None = None
@@ -349,6 +352,7 @@ class PolicyService(Service):
             self._reject("action_mapping", self.mapping_problem)
             return False
         try:
+            await self._fresh_frame()
             policy_input, frames, age_ms = self.observe()
             async with self._runner_lock:
                 t0 = time.perf_counter()
@@ -368,6 +372,29 @@ class PolicyService(Service):
         self._publish(policy_input, frames, output)
         self.latency["observation_to_publish"].add(age_ms + (time.perf_counter() - started) * 1000)
         return True
+
+    async def _fresh_frame(self) -> None:
+        """Before an inference: unless the newest frame set arrived within ``fresh_frame_age_ms``, wait (at most
+        ``fresh_frame_wait_ms`` of host time) for the next one. A chunk's step ``k`` is due ``k`` step periods
+        after its capture, so an observation one camera period old makes the chunk lose its first step. Not while
+        the twin holds its time for this policy (lockstep: no new frame comes until the chunk does)."""
+        wait_ms = self.settings.fresh_frame_wait_ms
+        sub = self._subs.get("camera.frames")
+        if wait_ms <= 0 or sub is None or (isinstance(self._clock, CellClock) and self._clock.paused):
+            return
+        arrived = sub.counters.last_received_monotonic_ns  # on the bus's clock (the cell's, with the twin)
+        if (
+            arrived is not None
+            and self._clock.monotonic_ns() - arrived <= self.settings.fresh_frame_age_ms * 1e6
+        ):
+            return
+        while sub.get_nowait() is not None:  # what is queued arrived before this request
+            pass
+        try:
+            await asyncio.wait_for(sub.get(), wait_ms / 1000)
+            self.fresh_waits += 1
+        except TimeoutError:
+            self.fresh_timeouts += 1
 
     def _publish(self, policy_input: PolicyInput, frames: FrameSet, output: PolicyOutput) -> None:
         stamp = policy_input.stamp_ns
@@ -443,7 +470,11 @@ class PolicyService(Service):
             "vlacell_policy_unusable_chunks_total", "counter", "chunks published after their last step"
         )
         unusable.add(self.unusable_chunks)
-        return [chunks, requests, rejected, latency, unusable]
+        fresh = Metric("vlacell_policy_fresh_frame_waits_total", "counter",
+                       "inferences that waited for the next frame set, by result")  # fmt: skip
+        fresh.add(self.fresh_waits, result="arrived")
+        fresh.add(self.fresh_timeouts, result="timeout")
+        return [chunks, requests, rejected, latency, unusable, fresh]
 
     def info(self) -> dict[str, Any]:
         """``GET /info``: the runner's description, latencies, the last rejection, the episode state."""

@@ -82,6 +82,20 @@ class PolicySettings(ServiceSettings):
         description="wait this long after every inference before publishing: rehearses a slower model's "
         "timing (e.g. a full-size VLA) on the twin with a fast runner",
     )
+    fresh_frame_wait_ms: float = Field(
+        default=50.0,
+        ge=0.0,
+        le=1000.0,
+        description="on a chunk request, wait at most this long (host time) for the next frame set when the newest "
+        "arrived more than fresh_frame_age_ms ago: a chunk computed from an older capture reaches the robot after "
+        "its first step's time and loses it; 0: serve the newest at once. Never while the twin holds the time",
+    )
+    fresh_frame_age_ms: float = Field(
+        default=4.0,
+        ge=0.0,
+        le=1000.0,
+        description="a frame set that arrived this recently (host time) is served",
+    )
     reject_retry_ms: int = Field(
         default=20,
         gt=0,

@@ -1,0 +1,109 @@
+"""Capture -> first motor command through the whole cell, stage by stage, read from the recordings.
+
+Runs ``vlacell demo --episodes N --no-export`` (README command (a)'s job: the secure cell, scripted expert) as a
+subprocess per variant and round, interleaved, then ``vlacell mcap latency --json`` on every recording, and pools
+the chunks of each variant. Variants:
+
+- ``fresh frame (shipped)``: the policy waits (at most ``fresh_frame_wait_ms``) for the next frame set after a
+  chunk request when the newest is older than ``fresh_frame_age_ms``;
+- ``newest at once (baseline)``: ``VLACELL_POLICY_FRESH_FRAME_WAIT_MS=0``, the behaviour before.
+
+Run from the repository root on an otherwise idle machine::
+
+    .venv/bin/python benchmarks/chain.py                     # 2 rounds x 3 episodes per variant
+    .venv/bin/python benchmarks/chain.py --rounds 1 --episodes 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+VARIANTS: dict[str, dict[str, str]] = {
+    "fresh frame (shipped)": {},
+    "newest at once (baseline)": {"VLACELL_POLICY_FRESH_FRAME_WAIT_MS": "0"},
+}
+STAGES = ("capture_to_frameset", "frameset_to_chunk", "chunk_to_applied", "total")
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def run(out: Path, episodes: int, seed: int, env_extra: dict[str, str]) -> dict[str, Any]:
+    """One demo; every recording's chains and the episodes' outcomes."""
+    vlacell = [sys.executable, "-m", "vlacell.tools.cli"]
+    demo = subprocess.run([*vlacell, "demo", "--episodes", str(episodes), "--seed", str(seed), "--out", str(out),
+                           "--no-export", "--log-level", "WARNING"],
+                          env={**os.environ, **env_extra}, capture_output=True, text=True, check=False)  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    chains: list[dict[str, Any]] = []
+    per_episode: list[float] = []
+    for path in sorted((out / "recordings").glob("*.mcap")):
+        latency = subprocess.run([*vlacell, "mcap", "latency", str(path), "--json"], capture_output=True,
+                                 text=True, check=False)  # fmt: skip
+        if latency.returncode == 0:
+            report = json.loads(latency.stdout)
+            chains += report["chains"]
+            per_episode.append(report["stages_ms"]["total"]["p50"])
+    outcomes = [e["outcome"] for e in summary.get("episodes", [])]
+    return {"code": demo.returncode, "chains": chains, "per_episode_p50": per_episode, "outcomes": outcomes}
+
+
+def stages(chain: dict[str, Any]) -> dict[str, float]:
+    c, f, k, a = chain["capture_ns"], chain["frameset_ns"], chain["chunk_ns"], chain["applied_ns"]
+    return {"capture_to_frameset": (f - c) / 1e6, "frameset_to_chunk": (k - f) / 1e6,
+            "chunk_to_applied": (a - k) / 1e6, "total": (a - c) / 1e6}  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--episodes", type=int, default=3)
+    args = parser.parse_args()
+    print(f"# {' '.join(shlex.quote(a) for a in sys.argv)}")
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python "
+          f"{platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")  # fmt: skip
+    results: dict[str, list[dict[str, Any]]] = {v: [] for v in VARIANTS}
+    with tempfile.TemporaryDirectory(prefix="vlacell-chain-") as tmp:
+        for r in range(args.rounds):
+            for i, (variant, env) in enumerate(VARIANTS.items()):  # interleaved; the same scenario seeds
+                results[variant].append(run(Path(tmp) / f"r{r}v{i}", args.episodes, 100 * r, env))
+    print(f"\n## capture -> first step applied, {args.rounds} rounds x {args.episodes} episodes per variant "
+          "(chunks pooled)")  # fmt: skip
+    print("| variant | episodes ok | chunks | lost first step | " + " | ".join(f"{s} p50 / p90 ms" for s in STAGES)
+          + " | per-episode p50 totals ms |")  # fmt: skip
+    print("|---|---|---|---|" + "---|" * len(STAGES) + "---|")
+    medians: dict[str, float] = {}
+    for variant, runs in results.items():
+        chains = [stages(c) for r in runs for c in r["chains"]]
+        ok = sum(o == "success" for r in runs for o in r["outcomes"])
+        total = sum(len(r["outcomes"]) for r in runs)
+        lost = sum(1 for c in chains if c["total"] >= 66.0)
+        cells = [f"{percentile([c[s] for c in chains], 0.5):.0f} / {percentile([c[s] for c in chains], 0.9):.0f}"
+                 for s in STAGES] if chains else ["-"] * len(STAGES)  # fmt: skip
+        per = [v for r in runs for v in r["per_episode_p50"]]
+        medians[variant] = percentile([c["total"] for c in chains], 0.5) if chains else float("nan")
+        print(f"| {variant} | {ok}/{total} | {len(chains)} | {lost} | " + " | ".join(cells)
+              + f" | {', '.join(f'{v:.0f}' for v in per)} |")  # fmt: skip
+    base, new = medians["newest at once (baseline)"], medians["fresh frame (shipped)"]
+    per_episode = [v for r in results["fresh frame (shipped)"] for v in r["per_episode_p50"]]
+    print(f"\ntotal p50: shipped {new:.0f} ms vs baseline {base:.0f} ms (x{new / base:.2f}); target <= 40 ms: "
+          f"{'met' if new <= 40 else 'MISSED'}; median of per-episode p50s: "
+          f"{statistics.median(per_episode):.0f} ms")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
