@@ -5,7 +5,8 @@
 #   vlacell status --bus.mode client --bus.connect tcp/127.0.0.1:7447 --no-bus.multicast-scouting
 #   docker compose -f deploy/compose.yaml --profile real up -d --scale robot=0   # a real UR10e instead
 #
-# First `vlacell security init deploy/secrets`: the cell's CA, one certificate per service and the bearer token.
+# First `vlacell security init deploy/secrets --group 10001`: the cell's CA, one certificate per service and the
+# bearer token, readable by the images' user (group 10001).
 # Every service is a Zenoh client of `router` over mutual TLS, under its own certificate (no multicast on
 # Docker networks), in the cell named by VLACELL_CELL; the router lets each identity publish and subscribe only
 # its rows of the topic table (deploy/secrets/zenohd.json5, generated). Each container gets the CA, its own key

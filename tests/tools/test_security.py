@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import os
 import stat
 from pathlib import Path
 
@@ -92,3 +93,16 @@ def test_bad_arguments_exit_2(args: list[str], tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exit_info:
         main([*args[:1], str(tmp_path / args[1]), *args[2:]])
     assert exit_info.value.code == 2
+
+
+def test_group_shares_the_keys_and_the_token_but_never_the_ca_key(tmp_path: Path) -> None:
+    gid = os.getgid()  # a group this user may give files to (the containers' 10001 needs root or membership)
+    assert main(["init", str(tmp_path), "--group", str(gid)]) == 0
+    for name in ("http_token", "camera.key", "router.key"):
+        mode = (tmp_path / name).stat()
+        assert stat.S_IMODE(mode.st_mode) == 0o640 and mode.st_gid == gid, name
+    assert stat.S_IMODE((tmp_path / "ca.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "camera.pem").stat().st_mode) == 0o644
+    (tmp_path / "camera.key").chmod(0o600)
+    assert main(["init", str(tmp_path), "--group", str(gid)]) == 0, "on existing credentials too"
+    assert stat.S_IMODE((tmp_path / "camera.key").stat().st_mode) == 0o640

@@ -17,14 +17,17 @@ What DIR then holds:
   mutual authentication on port 7447 and the access control generated from the topic table, with the
   certificate paths under ``--mount`` (where the compose file mounts them).
 
-Keys and the token are written with mode 0600. Exit status: 0 written, 1 when everything exists already
-(without ``--rotate``) or cannot be written, 2 for bad arguments.
+Keys and the token are written with mode 0600; ``--group GID`` makes the identities' keys and the token readable
+by that group (0640), for containers whose user is in it (the images' ``vlacell`` user is in group 10001):
+Compose bind-mounts file secrets with the host file's owner and mode. Exit status: 0 written (or shared with
+the group), 1 when everything exists already (without ``--rotate``) or cannot be written, 2 for bad arguments.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import secrets
 from collections.abc import Sequence
 from pathlib import Path
@@ -125,6 +128,19 @@ def init(
     return written
 
 
+def share_with_group(directory: Path, gid: int) -> list[Path]:
+    """Make the identities' keys and the token readable by group ``gid`` (mode 0640; the CA key stays 0600): a
+    container's user of that group can then read what Compose bind-mounts as its secrets. Returns the files
+    changed. Raises ``OSError`` (e.g. ``PermissionError`` for a group this user may not give files to)."""
+    changed = []
+    for path in [directory / TOKEN_FILE, *(directory / f"{i}.key" for i in CERT_IDENTITIES)]:
+        if path.exists():
+            os.chown(path, -1, gid)
+            os.chmod(path, 0o640)
+            changed.append(path)
+    return changed
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (see the module docstring)."""
     parser = argparse.ArgumentParser(prog="vlacell security", description=__doc__.split("\n")[0])
@@ -137,6 +153,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     cmd.add_argument("--days", type=int, default=365, help="validity of the certificates (days)")
     cmd.add_argument("--cell", default="default", help="the cell whose access control zenohd.json5 holds")
     cmd.add_argument("--mount", default="/run/secrets", help="where zenohd finds DIR's files (its container)")
+    cmd.add_argument("--group", type=int, metavar="GID",
+                     help="make the keys and the token readable by this group (0640): the images' user is in "
+                          "group 10001, so `--group 10001` lets the compose containers read their secrets")  # fmt: skip
     args = parser.parse_args(argv)
     if args.days < 1:
         parser.error("--days must be at least 1")
@@ -150,6 +169,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         say(f"error: {exc}", err=True)
         return 1
+    if args.group is not None:
+        try:
+            shared = share_with_group(args.directory, args.group)
+        except OSError as exc:
+            say(f"error: cannot give the keys to group {args.group}: {exc}", err=True)
+            return 1
+        say(
+            f"{len(shared)} keys and the token are readable by group {args.group} (mode 0640; ca.key stays 0600)"
+        )
+        if not written:
+            return 0
     if not written:
         say(f"error: {args.directory} holds every credential already (--rotate replaces them)", err=True)
         return 1
