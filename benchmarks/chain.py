@@ -29,16 +29,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from vlacell.tools.latency import STAGES, ChunkChain, percentile
+
 VARIANTS: dict[str, dict[str, str]] = {
     "fresh frame (shipped)": {},
     "newest at once (baseline)": {"VLACELL_POLICY_FRESH_FRAME_WAIT_MS": "0"},
 }
-STAGES = ("capture_to_frameset", "frameset_to_chunk", "chunk_to_applied", "total")
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def run(out: Path, episodes: int, seed: int, env_extra: dict[str, str]) -> dict[str, Any]:
@@ -61,12 +59,6 @@ def run(out: Path, episodes: int, seed: int, env_extra: dict[str, str]) -> dict[
     return {"code": demo.returncode, "chains": chains, "per_episode_p50": per_episode, "outcomes": outcomes}
 
 
-def stages(chain: dict[str, Any]) -> dict[str, float]:
-    c, f, k, a = chain["capture_ns"], chain["frameset_ns"], chain["chunk_ns"], chain["applied_ns"]
-    return {"capture_to_frameset": (f - c) / 1e6, "frameset_to_chunk": (k - f) / 1e6,
-            "chunk_to_applied": (a - k) / 1e6, "total": (a - c) / 1e6}  # fmt: skip
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=2)
@@ -87,10 +79,11 @@ def main() -> int:
     print("|---|---|---|---|" + "---|" * len(STAGES) + "---|")
     medians: dict[str, float] = {}
     for variant, runs in results.items():
-        chains = [stages(c) for r in runs for c in r["chains"]]
+        followed = [ChunkChain(**c) for r in runs for c in r["chains"]]
+        chains = [c.stages_ms for c in followed]
         ok = sum(o == "success" for r in runs for o in r["outcomes"])
         total = sum(len(r["outcomes"]) for r in runs)
-        lost = sum(1 for c in chains if c["total"] >= 66.0)
+        lost = sum(c.lost_first_step for c in followed)
         cells = [f"{percentile([c[s] for c in chains], 0.5):.0f} / {percentile([c[s] for c in chains], 0.9):.0f}"
                  for s in STAGES] if chains else ["-"] * len(STAGES)  # fmt: skip
         per = [v for r in runs for v in r["per_episode_p50"]]

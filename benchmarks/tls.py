@@ -48,16 +48,12 @@ from vlacell.contracts.topics import CAMERA_FRAMES
 from vlacell.core.bus import Bus
 from vlacell.core.settings import BusSettings, ZenohMode
 from vlacell.tools.buscheck import free_tcp_port
+from vlacell.tools.latency import percentile
 from vlacell.tools.security import init
 
 CELL = "tlsbench"
 RATE_HZ = 30.0
 PATH_VARIANTS = ("peer tcp", "peer tls", "routed tcp", "routed tls")
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def settings(variant: str, role: str, endpoint: str, credentials: Path) -> BusSettings:

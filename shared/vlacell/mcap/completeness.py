@@ -19,7 +19,7 @@ import json
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from vlacell.contracts.messages import DecodeError, peek_header
+from vlacell.contracts.messages import DecodeError, Message, peek_header
 
 #: the metadata record's name in an episode file
 COMPLETENESS_METADATA = "vlacell.completeness"
@@ -53,6 +53,13 @@ class GapCounter:
             self.unreadable += 1
             return
         self.observe_seq(f"{key} from {source}", seq)
+
+    def observe_message(self, key: str, message: Message | None) -> None:
+        """Account for one recorded message of ``key`` already decoded (None: recorded raw, so unreadable)."""
+        if message is None:
+            self.unreadable += 1
+            return
+        self.observe_seq(f"{key} from {message.header.source}", message.header.seq)
 
     def observe_seq(self, stream: str, seq: int) -> None:
         """Account for sequence number ``seq`` of ``stream``."""

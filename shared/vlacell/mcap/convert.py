@@ -152,22 +152,27 @@ class Converter:
         Never raises for a bad payload (it is recorded raw, and :func:`is_raw` tells); raises ``TypeError``
         only for arguments of the wrong type.
         """
+        return self.decode_and_convert(key, payload, encoding, log_time_ns)[1]
+
+    def decode_and_convert(
+        self, key: str, payload: bytes, encoding: str, log_time_ns: int
+    ) -> tuple[Message | None, list[Record]]:
+        """:meth:`convert`, also returning the decoded message (None when it is recorded raw)."""
         if not isinstance(payload, bytes | bytearray | memoryview):
             raise TypeError(f"payload must be bytes, got {type(payload).__name__}")
         try:
             message = decode(payload, encoding)
         except (SchemaError, DecodeError) as exc:
-            return [raw_record(key, bytes(payload), encoding, log_time_ns, str(exc)[:1000])]
+            return None, [raw_record(key, bytes(payload), encoding, log_time_ns, str(exc)[:1000])]
         except (RecursionError, OverflowError, MemoryError) as exc:  # a hostile payload the codec let through
-            return [
-                raw_record(key, bytes(payload), encoding, log_time_ns, f"undecodable: {type(exc).__name__}")
-            ]
+            reason = f"undecodable: {type(exc).__name__}"
+            return None, [raw_record(key, bytes(payload), encoding, log_time_ns, reason)]
         try:
-            return self.convert_message(key, message, log_time_ns)
+            return message, self.convert_message(key, message, log_time_ns)
         except (TypeError, ValueError, OverflowError, RecursionError) as exc:
             log.exception("could not convert a %s on %s; recording it raw", message.SCHEMA, key)
             reason = f"conversion failed: {type(exc).__name__}: {str(exc)[:500]}"
-            return [raw_record(key, bytes(payload), encoding, log_time_ns, reason)]
+            return None, [raw_record(key, bytes(payload), encoding, log_time_ns, reason)]
 
     def convert_message(self, key: str, message: Message, log_time_ns: int) -> list[Record]:
         """The records of an already decoded message. Raises ``TypeError``/``ValueError`` for an odd field."""

@@ -24,6 +24,7 @@ from typing import BinaryIO, Final, Self
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
+from vlacell.contracts.messages import Message
 from vlacell.mcap.convert import Converter, Record
 from vlacell.mcap.schemas import META_ERROR, ROLE_PRIMARY, ROLE_RAW, ChannelSchema
 
@@ -117,8 +118,9 @@ class EpisodeWriter:
         """True once :meth:`close` ran."""
         return self._closed
 
-    def write(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> None:
-        """Record one bus message received on ``key`` at ``log_time_ns`` (ns, the recorder's receive time).
+    def write(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> Message | None:
+        """Record one bus message received on ``key`` at ``log_time_ns`` (ns, the recorder's receive time); return
+        it decoded, or None when it was recorded raw.
 
         A payload that is not a decodable vlacell message is recorded raw (counted in :attr:`raw_count`).
         Flushes the open chunk when the flush interval has passed. Raises :class:`WriteError` on a disk error
@@ -127,7 +129,7 @@ class EpisodeWriter:
         self._check_open()
         if log_time_ns < 0:
             raise ValueError(f"log_time_ns must be >= 0, got {log_time_ns}")
-        records = self._converter.convert(key, payload, encoding, log_time_ns)
+        message, records = self._converter.decode_and_convert(key, payload, encoding, log_time_ns)
         try:
             for record in records:
                 self._add(record)
@@ -135,6 +137,7 @@ class EpisodeWriter:
             raise self._fail("cannot write to", exc) from exc
         self.last_log_time_ns = log_time_ns
         self.flush_if_due()
+        return message
 
     def _add(self, record: Record) -> None:
         channel = self._channel(record)

@@ -48,13 +48,11 @@ ROUTER_IDENTITY = "router"
 CERT_IDENTITIES: tuple[str, ...] = (ROUTER_IDENTITY, *sorted(IDENTITIES))
 
 
-def write_token(directory: Path, *, rotate: bool = False) -> Path:
-    """Write a new random token to ``directory/http_token`` (mode 0600, never world-readable). Raises
-    ``FileExistsError`` when one exists and ``rotate`` is false, ``OSError`` when it cannot be written."""
+def write_token(directory: Path) -> Path:
+    """Write a new random token to ``directory/http_token`` (mode 0600, never world-readable), replacing any.
+    Raises ``OSError`` when it cannot be written."""
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / TOKEN_FILE
-    if path.exists() and not rotate:
-        raise FileExistsError(f"{path} exists (--rotate replaces it)")
     pki.write_private(path, (secrets.token_urlsafe(32) + "\n").encode())
     return path
 
@@ -102,7 +100,7 @@ def init(
     written: list[Path] = []
     token = directory / TOKEN_FILE
     if rotate or not token.exists():
-        written.append(write_token(directory, rotate=True))
+        written.append(write_token(directory))
     ca_cert, ca_key = directory / CA_FILE, directory / CA_KEY_FILE
     if rotate or not ca_cert.exists():
         ca = pki.make_ca()

@@ -115,8 +115,8 @@ class Recording:
                 continue  # failed: discard until finish()
             try:
                 if isinstance(item, RawSample):
-                    writer.write(item.key, item.payload, item.encoding, item.received_wall_ns)
-                    self.gaps.observe(item.key, item.payload)
+                    message = writer.write(item.key, item.payload, item.encoding, item.received_wall_ns)
+                    self.gaps.observe_message(item.key, message)  # the writer decoded it already
                 elif isinstance(item, tuple):
                     writer.add_metadata(item[1], item[2])
                 else:
