@@ -647,11 +647,11 @@ def report(record: dict[str, list[dict[str, Any]]], replays: dict[str, list[dict
     lines += ["", f"Bus payload offered: {payload:.2f} MB/s (encoded messages, both keys).", ""]
     if NO_EPISODE in record:
         rs = record[NO_EPISODE]
-        sent = sum(g["sent"] for r in rs for g in r["generators"].values())
+        sent_total = sum(g["sent"] for r in rs for g in r["generators"].values())
         lines += [
             f"Baseline, same load with no episode running (the recorder's raw subscription still receives and "
             f"copies every sample, then drops it): recorder CPU {spread([r['cpu_pct'] for r in rs], '.0f')} % "
-            f"of one core; received {sum(r['received'] for r in rs)} of {sent} sent.",
+            f"of one core; received {sum(r['received'] for r in rs)} of {sent_total} sent.",
             "",
         ]
     # per-thread CPU (median over all runs of each compression)

@@ -12,7 +12,13 @@ name: vlacell-edge
 services:
   camera:
     image: vlacell/camera:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: camera }
+    build:
+      context: ..
+      dockerfile: Dockerfile
+      target: camera
+      args:
+        PYTHON_IMAGE: ${VLACELL_PYTHON_IMAGE:-python:3.12-slim-bookworm}  # see compose.yaml's x-build
+      secrets: [ca_bundle]
     command: ["camera"]
     restart: on-failure:5
     init: true
@@ -54,6 +60,8 @@ services:
       start_period: 30s
 
 secrets:
+  ca_bundle:  # the image build's CA bundle (compose.yaml's x-build)
+    file: ${VLACELL_BUILD_CA_BUNDLE:-/dev/null}
   http_token:
     file: ${VLACELL_SECRETS_DIR:-./secrets}/http_token
   ca:

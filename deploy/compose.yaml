@@ -32,6 +32,16 @@ x-cell-env: &cell-env
   # service refuses to start without one).
   VLACELL_HTTP_TOKEN_FILE: /run/secrets/http_token
 
+# How every vlacell image is built: the base image is selectable (VLACELL_PYTHON_IMAGE; scripts/make-bases.sh makes
+# local/python:3.13-trixie where no registry answers) and pip trusts VLACELL_BUILD_CA_BUNDLE, a CA bundle given
+# to the build as a secret (a TLS-intercepting proxy's; nothing when unset).
+x-build: &build
+  context: ..
+  dockerfile: Dockerfile
+  args:
+    PYTHON_IMAGE: ${VLACELL_PYTHON_IMAGE:-python:3.12-slim-bookworm}
+  secrets: [ca_bundle]
+
 x-service: &service
   restart: on-failure:5
   init: true
@@ -75,7 +85,7 @@ services:
   robot:
     <<: *service
     image: vlacell/robot:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: robot }
+    build: { <<: *build, target: robot }
     command: ["robot"]
     secrets:
       - http_token
@@ -100,7 +110,7 @@ services:
     <<: *service
     profiles: [real]
     image: vlacell/robot:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: robot }
+    build: { <<: *build, target: robot }
     command: ["robot"]
     secrets:
       - http_token
@@ -136,7 +146,7 @@ services:
   camera:
     <<: *service
     image: vlacell/camera:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: camera }
+    build: { <<: *build, target: camera }
     command: ["camera"]
     secrets:
       - http_token
@@ -157,7 +167,7 @@ services:
   policy:
     <<: *service
     image: vlacell/policy:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: policy }
+    build: { <<: *build, target: policy }
     command: ["policy"]
     secrets:
       - http_token
@@ -186,7 +196,7 @@ services:
   recorder:
     <<: *service
     image: vlacell/recorder:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: recorder }
+    build: { <<: *build, target: recorder }
     command: ["recorder"]
     secrets:
       - http_token
@@ -210,7 +220,7 @@ services:
     # network, like every control plane here).
     <<: *service
     image: vlacell/console:${VLACELL_TAG:-latest}
-    build: { context: .., dockerfile: Dockerfile, target: console }
+    build: { <<: *build, target: console }
     command: ["console"]
     secrets:
       - http_token
@@ -235,7 +245,10 @@ volumes:
   hf-cache: {}
 
 secrets:
-  # `vlacell security init deploy/secrets` writes every one of them (keys and token mode 0600)
+  # for the image builds only: the CA bundle pip trusts (see x-build); /dev/null when unset
+  ca_bundle:
+    file: ${VLACELL_BUILD_CA_BUNDLE:-/dev/null}
+  # `vlacell security init deploy/secrets --group 10001` writes the others (keys and token mode 0640)
   http_token:
     file: ${VLACELL_SECRETS_DIR:-./secrets}/http_token
   ca:

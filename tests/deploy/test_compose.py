@@ -44,10 +44,19 @@ TRUE = {"1", "true", "yes", "on"}
 
 
 class _Loader(yaml.SafeLoader):
-    """Safe loading plus compose's ``!reset`` tag (read as ``None``)."""
+    """Safe loading plus compose's ``!reset`` tag (read as ``None``) and ``!override`` (the value itself)."""
+
+
+def _override(loader: yaml.SafeLoader, node: yaml.Node) -> Any:
+    if isinstance(node, yaml.MappingNode):
+        return loader.construct_mapping(node, deep=True)
+    if isinstance(node, yaml.SequenceNode):
+        return loader.construct_sequence(node, deep=True)
+    return loader.construct_scalar(node)  # type: ignore[arg-type]
 
 
 _Loader.add_constructor("!reset", lambda loader, node: None)
+_Loader.add_constructor("!override", _override)
 
 
 def load(name: str) -> dict[str, Any]:
@@ -282,29 +291,84 @@ def test_command_exists_and_matches_the_image(file: str, name: str, service: dic
     assert cmd[0] == command[0], f"{file}:{name}: the image's CMD runs another service"
 
 
+#: the Dockerfile's service targets and the optional-dependency group each installs ("" = the core only)
+TARGET_EXTRAS = {"camera": "camera", "policy": "policy", "robot": "robot", "recorder": "recorder",
+                 "console": "console", "router": ""}  # fmt: skip
+
+
 def test_dockerfile_targets_install_their_extra_as_a_non_root_user() -> None:
     stages = dockerfile_stages()
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     targets = {s["build"]["target"] for _, _, s in vlacell_services()}
-    assert targets == {"camera", "policy", "robot", "recorder", "console"}
-    for target in targets:
+    router = load("compose.router.yaml")["services"]["router"]
+    assert targets | {router["build"]["target"]} == set(TARGET_EXTRAS)
+    for target, extra in TARGET_EXTRAS.items():
         stage = stages[target]
         assert instruction(stage, "USER") == ["vlacell"], target
-        copies = " ".join(instruction(stage, "COPY"))
-        assert f"--from=venv-{target} /opt/vlacell /opt/vlacell" in copies, target
-        assert target in extras and f"[{target}]" in " ".join(instruction(stages[f"venv-{target}"], "RUN"))
+        assert instruction(stage, "FROM") == [f"venv-{target} AS {target}"], "the venv's layers, shared"
+        assert extra == "" or extra in extras, target
+        *_, deps, project = instruction(stages[f"venv-{target}"], "RUN")  # robot: its apt-get first
+        installer = "python3 /usr/local/lib/vlacell/image_install.py"
+        assert deps.endswith(f"{installer} deps {extra or chr(34) * 2}"), (target, deps)
+        assert "source=pyproject.toml" in deps and "from=wheel" not in deps, (
+            "deps: a layer keyed by pyproject"
+        )
+        assert project.endswith(f"{installer} project {extra or chr(34) * 2}"), (target, project)
+        assert "from=wheel" in project, target
+        for run in (deps, project):
+            assert "id=ca_bundle" in run and "type=cache,target=/root/.cache/pip" in run, target
+    copy = instruction(stages["installer"], "COPY")
+    assert copy == ["scripts/image_install.py /usr/local/lib/vlacell/image_install.py"]
     assert "useradd --system --uid 10001" in " ".join(instruction(stages["base"], "RUN"))
-    assert "python:3.12-slim" in (REPO / "Dockerfile").read_text()
+    assert re.search(r"^ARG PYTHON_IMAGE=python:3\.12-slim", (REPO / "Dockerfile").read_text(), re.MULTILINE)
+
+
+def test_every_build_takes_the_selectable_base_and_the_ca_secret() -> None:
+    """One build block for every image (compose.yaml's ``x-build``), the base and CA bundle selectable."""
+    for file in (*FILES, "compose.router.yaml"):
+        doc = load(file)
+        for name, service in doc["services"].items():
+            if "build" not in service:
+                continue
+            build = service["build"]
+            assert build["args"]["PYTHON_IMAGE"] == "${VLACELL_PYTHON_IMAGE:-python:3.12-slim-bookworm}", name
+            assert build["secrets"] == ["ca_bundle"], f"{file}:{name}"
+            assert interpolate(service["image"]).endswith(":latest"), f"{file}:{name}: tag VLACELL_TAG"
+            assert "${VLACELL_TAG:-latest}" in service["image"], f"{file}:{name}"
+        if file != "compose.router.yaml":
+            assert doc["secrets"]["ca_bundle"] == {"file": "${VLACELL_BUILD_CA_BUNDLE:-/dev/null}"}, file
+
+
+def test_the_vlacell_router_takes_the_zenoh_routers_place(monkeypatch: pytest.MonkeyPatch) -> None:
+    """compose.router.yaml: `vlacell router` listening with mutual TLS on the port the services connect to,
+    the router's own key pair, healthy on its /healthz."""
+    base = load("compose.yaml")["services"]["router"]
+    router = load("compose.router.yaml")["services"]["router"]
+    assert command_of(router) == ["router"] and router["build"]["target"] == "router"
+    assert router["volumes"] is None, "!reset: the zenohd configuration is not mounted"
+    env = environment(router)
+    settings: Any = build_settings("router", env, monkeypatch)
+    assert settings.bus.mode.value == "router" and settings.bus.listen == ("tls/0.0.0.0:7447",)
+    assert settings.bus.credentials == credentials_dir()
+    assert any(p.endswith(":7447:7447") for p in base["ports"]), "compose.yaml publishes the port"
+    targets = {m if isinstance(m, str) else m["target"] for m in router["secrets"]}
+    assert targets == {"http_token", "ca.pem", "router.pem", "router.key"}
+    test = router["healthcheck"]["test"]
+    assert test[:3] == ["CMD", "python", "-c"]
+    assert f"http://127.0.0.1:{settings.http_port}/healthz" in test[3] and settings.http_host == "0.0.0.0"
 
 
 def test_robot_image_has_the_egl_packages_of_the_setup_script() -> None:
     setup = (REPO / "scripts" / "setup.sh").read_text()
     match = re.search(r'egl_packages="([^"]+)"', setup)
     assert match
-    stage = dockerfile_stages()["robot"]
-    run = " ".join(instruction(stage, "RUN"))
+    stages = dockerfile_stages()
+    # below the Python layers: not redone for a source change
+    run = instruction(stages["venv-robot"], "RUN")[0]
+    assert run.startswith("apt-get update") and "rm -rf /var/lib/apt/lists" in run, run
     assert all(package in run.split() for package in match.group(1).split()), (match.group(1), run)
-    assert "MUJOCO_GL=egl" in " ".join(instruction(stage, "ENV"))
+    assert instruction(stages["robot"], "FROM") == ["venv-robot AS robot"]
+    assert "MUJOCO_GL=egl" in " ".join(instruction(stages["robot"], "ENV"))
 
 
 @pytest.mark.parametrize(("file", "name", "service"), SERVICES)
@@ -500,7 +564,14 @@ def _docker_compose() -> tuple[list[str] | None, str]:
 
 
 @pytest.mark.parametrize(
-    "files", [("compose.yaml",), ("compose.yaml", "compose.cpu.yaml"), ("compose.edge.yaml",)], ids=str
+    "files",
+    [
+        ("compose.yaml",),
+        ("compose.yaml", "compose.cpu.yaml"),
+        ("compose.yaml", "compose.cpu.yaml", "compose.router.yaml"),
+        ("compose.edge.yaml",),
+    ],
+    ids=str,
 )
 def test_docker_compose_config_accepts_the_files(files: tuple[str, ...]) -> None:
     compose, reason = _docker_compose()

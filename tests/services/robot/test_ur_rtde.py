@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Iterator
 
@@ -103,6 +104,18 @@ def test_connection_failure_is_a_backend_error() -> None:
     backend = UrRtdeBackend(UrRtdeConfig(host="ur.invalid", gripper_enabled=False), control_factory=refuse,
                             receive_factory=refuse)  # fmt: skip
     with pytest.raises(BackendError, match=r"cannot connect to the UR controller at ur\.invalid"):
+        backend.connect()
+
+
+def test_a_missing_ur_rtde_library_is_a_backend_error_that_names_the_python(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Python 3.13 has no ur_rtde wheel (the robot extra leaves it out there): the backend says so at connect."""
+    monkeypatch.setitem(sys.modules, "rtde_control", None)  # `import rtde_control` now raises ImportError
+    backend = UrRtdeBackend(UrRtdeConfig(host="ur.invalid", gripper_enabled=False))
+    with pytest.raises(
+        BackendError, match=r"ur_rtde library is not installed for Python 3\.\d+.*Python 3\.12"
+    ):
         backend.connect()
 
 

@@ -1,8 +1,11 @@
 """``vlacell router``: a Zenoh router for routed topologies, as a Python session in router mode.
 
 There is no ``zenohd`` on PyPI; for local runs and tests a Python session opened in ``router`` mode routes
-just as well (the docker deployment uses the ``eclipse/zenoh`` image instead). It is a service on the runtime
-so that it has ``/healthz`` and ``/readyz`` like every other process of the cell.
+just as well. The docker deployment runs the ``eclipse/zenoh`` image by default; where that cannot be pulled,
+``deploy/compose.router.yaml`` runs this command instead (the Dockerfile's ``router`` target), with the same
+mutual TLS and the same access control (with credentials and a cell, the bus settings add the topic table's
+``access_control`` to a router's configuration). It is a service on the runtime so that it has ``/healthz``
+and ``/readyz`` like every other process of the cell.
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ can be injected: the tests use a fake that implements the ``ur_rtde`` interface;
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, Literal
@@ -35,6 +36,24 @@ from vlacell.robot.backends.robotiq import GripperError, RobotiqGripper
 
 log = logging.getLogger(__name__)
 
+RtdeFactory = Callable[[str, float], Any]
+
+
+def _rtde_factories(
+    control: RtdeFactory | None, receive: RtdeFactory | None
+) -> tuple[RtdeFactory, RtdeFactory]:
+    """The RTDE interfaces from the ``ur_rtde`` library, where not injected. Raises :class:`BackendError` when
+    the library is missing (no wheel for this Python, e.g. 3.13: use Python 3.12)."""
+    try:
+        import rtde_control
+        import rtde_receive
+    except ImportError as exc:
+        raise BackendError(
+            f"the ur_rtde library is not installed for Python {sys.version_info.major}.{sys.version_info.minor} "
+            f"({exc}); it has wheels up to Python 3.12: run the real robot on Python 3.12 (the default image)"
+        ) from exc
+    return control or rtde_control.RTDEControlInterface, receive or rtde_receive.RTDEReceiveInterface
+
 
 class UrRtdeBackend(RobotBackend):
     """See the module docstring. Control-thread use only, except the internal gripper worker."""
@@ -43,8 +62,8 @@ class UrRtdeBackend(RobotBackend):
         self,
         config: UrRtdeConfig,
         *,
-        control_factory: Callable[[str, float], Any] | None = None,
-        receive_factory: Callable[[str, float], Any] | None = None,
+        control_factory: RtdeFactory | None = None,
+        receive_factory: RtdeFactory | None = None,
         gripper: RobotiqGripper | None = None,
         clock: Clock = SYSTEM_CLOCK,
     ) -> None:
@@ -69,11 +88,9 @@ class UrRtdeBackend(RobotBackend):
     def connect(self) -> None:
         try:
             if self._control_factory is None or self._receive_factory is None:
-                import rtde_control
-                import rtde_receive
-
-                self._control_factory = self._control_factory or rtde_control.RTDEControlInterface
-                self._receive_factory = self._receive_factory or rtde_receive.RTDEReceiveInterface
+                self._control_factory, self._receive_factory = _rtde_factories(
+                    self._control_factory, self._receive_factory
+                )
             self._c = self._control_factory(self.config.host, self.config.frequency_hz)
             self._r = self._receive_factory(self.config.host, self.config.frequency_hz)
             self._c.setWatchdog(self.config.watchdog_min_hz)
