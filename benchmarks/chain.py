@@ -4,9 +4,14 @@ Runs ``vlacell demo --episodes N --no-export`` (README command (a)'s job: the se
 subprocess per variant and round, interleaved, then ``vlacell mcap latency --json`` on every recording, and pools
 the chunks of each variant. Variants:
 
-- ``fresh frame (shipped)``: the policy waits (at most ``fresh_frame_wait_ms``) for the next frame set after a
-  chunk request when the newest is older than ``fresh_frame_age_ms``;
-- ``newest at once (baseline)``: ``VLACELL_POLICY_FRESH_FRAME_WAIT_MS=0``, the behaviour before.
+- ``sets on arrival (shipped)``: the camera service publishes a frame set as soon as every required camera has
+  a new frame (``frame_set_timing=arrival``); the policy waits (at most ``fresh_frame_wait_ms``) for the next
+  frame set after a chunk request when the newest is older than ``fresh_frame_age_ms``;
+- ``sets on the tick (baseline)``: ``VLACELL_CAMERA_FRAME_SET_TIMING=tick``, frame sets on the camera service's
+  own 30 Hz schedule, the behaviour before.
+
+(The previous comparison, the policy's fresh-frame wait against ``VLACELL_POLICY_FRESH_FRAME_WAIT_MS=0``, is in
+BENCHMARKS.md with its own variants.)
 
 Run from the repository root on an otherwise idle machine::
 
@@ -34,8 +39,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from vlacell.tools.latency import STAGES, ChunkChain, percentile
 
 VARIANTS: dict[str, dict[str, str]] = {
-    "fresh frame (shipped)": {},
-    "newest at once (baseline)": {"VLACELL_POLICY_FRESH_FRAME_WAIT_MS": "0"},
+    "sets on arrival (shipped)": {},
+    "sets on the tick (baseline)": {"VLACELL_CAMERA_FRAME_SET_TIMING": "tick"},
 }
 
 
@@ -90,8 +95,9 @@ def main() -> int:
         medians[variant] = percentile([c["total"] for c in chains], 0.5) if chains else float("nan")
         print(f"| {variant} | {ok}/{total} | {len(chains)} | {lost} | " + " | ".join(cells)
               + f" | {', '.join(f'{v:.0f}' for v in per)} |")  # fmt: skip
-    base, new = medians["newest at once (baseline)"], medians["fresh frame (shipped)"]
-    per_episode = [v for r in results["fresh frame (shipped)"] for v in r["per_episode_p50"]]
+    shipped, baseline = VARIANTS  # the first is what ships, the second its baseline
+    base, new = medians[baseline], medians[shipped]
+    per_episode = [v for r in results[shipped] for v in r["per_episode_p50"]]
     print(f"\ntotal p50: shipped {new:.0f} ms vs baseline {base:.0f} ms (x{new / base:.2f}); target <= 40 ms: "
           f"{'met' if new <= 40 else 'MISSED'}; median of per-episode p50s: "
           f"{statistics.median(per_episode):.0f} ms")  # fmt: skip

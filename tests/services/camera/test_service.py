@@ -134,6 +134,90 @@ async def test_twin_device_streams_become_frame_sets_and_a_stalled_one_is_flagge
             task.cancel()
 
 
+class Trios:
+    """Sends one frame per camera on demand, and finds the frame set that holds exactly what it sent."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.pubs = TwinDevices(bus).pubs
+        self.sets = bus.subscribe(topic("camera.frames"))
+
+    def send(self, names: tuple[str, ...] = ("top", "side", "wrist")) -> dict[str, int]:
+        sent = {}
+        for name in names:
+            pub, stamp = self.pubs[name], time.time_ns()
+            pub.put(CameraFrame(header=pub.header(stamp_ns=stamp, frame_id=name), camera=name, width_px=64,
+                                height_px=48, pixel_format=PixelFormat.RGB8,
+                                pixels=np.zeros((48, 64, 3), np.uint8)))  # fmt: skip
+            sent[name] = stamp
+        return sent
+
+    async def holding(self, sent: dict[str, int], timeout_s: float = 5.0) -> tuple[FrameSet, float]:
+        """The first set with exactly ``sent``'s frames, and the host seconds until it came (sets with older
+        frames go by)."""
+        start = time.monotonic()
+        while True:
+            fs = (await asyncio.wait_for(self.sets.get(), timeout_s)).message
+            if {f.camera: f.header.stamp_ns for f in fs.frames} == sent:
+                return fs, time.monotonic() - start
+            if time.monotonic() - start > timeout_s:
+                raise TimeoutError(f"no set with {sent}; the last held {[f.header for f in fs.frames]}")
+
+    async def warm_up(self) -> FrameSet:
+        """Trios until one comes back in a set (the capture threads subscribe after the service starts)."""
+        for _ in range(100):
+            try:
+                fs, _ = await self.holding(self.send(), timeout_s=0.3)
+                return fs
+            except TimeoutError:
+                continue
+        raise AssertionError("no trio ever came back in a frame set")
+
+
+def slow_twin_cameras() -> list[CameraConfig]:
+    """The twin's cameras with a 1.5 s staleness bound: a 2 Hz test output keeps its frames in the sets."""
+    cameras = yaml.safe_load(TWIN.read_text())["cameras"]
+    return parse_cameras([{**c, "stale_after_ms": 1500} for c in cameras], origin="test")
+
+
+async def test_arrival_timing_sends_each_new_trio_at_once_and_falls_back_without_one(cell: str) -> None:
+    """Arrival timing (the default) at 2 Hz: a set goes out when the third camera's frame is in, not on a
+    500 ms tick; with one camera silent, the next set waits for the fallback (1.5 periods = 750 ms after the
+    last), complete or not (here with the wrist's older frame, still within its bound)."""
+    async with camera(cell, slow_twin_cameras(), config_file=TWIN, output_rate_hz=2.0) as (
+        service,
+        _,
+        device_bus,
+    ):
+        assert service.settings.frame_set_timing == "arrival"
+        trios = Trios(device_bus)
+        await trios.warm_up()
+        took = []
+        for _ in range(3):
+            await asyncio.sleep(0.4)  # past the 0.75-period minimum gap (375 ms)
+            fs, took_s = await trios.holding(trios.send())
+            assert fs.complete
+            took.append(took_s)
+        assert max(took) < 0.25, f"sent when the last frame is in, not on a 500 ms tick: {took}"
+        last_stamp, wrist = fs.header.stamp_ns, fs.frames[2].header.stamp_ns
+        sent = trios.send(("top", "side"))  # the wrist stays silent
+        fs, _ = await trios.holding(sent | {"wrist": wrist})
+        gap_s = (fs.header.stamp_ns - last_stamp) / 1e9
+        assert gap_s >= 0.75 - 0.002, f"a set {gap_s:.3f} s after the last, before the fallback"
+
+
+async def test_tick_timing_holds_a_trio_until_its_tick(cell: str) -> None:
+    """The positive control of the test above: under tick timing at 2 Hz, a trio sent just after a tick
+    waits for the next one (about 450 ms)."""
+    async with camera(
+        cell, slow_twin_cameras(), config_file=TWIN, output_rate_hz=2.0, frame_set_timing="tick"
+    ) as (_, _, bus):
+        trios = Trios(bus)
+        await trios.warm_up()  # a tick has just gone out
+        await asyncio.sleep(0.05)
+        _, took_s = await trios.holding(trios.send())
+        assert took_s > 0.3, f"under tick timing the trio came after {took_s:.3f} s"
+
+
 async def test_http_errors_optional_and_failed_cameras(cell: str) -> None:
     cameras = parse_cameras([
         {"name": "synth", "source": {"type": "synthetic", "width_px": 160, "height_px": 120, "fps": 30}},

@@ -16,7 +16,9 @@ camera's latest :class:`~vlacell.camera.sync.ProcessedFrame`, replacing the prev
 
 Threading: the capture thread writes; any thread may call :meth:`CaptureWorker.latest`,
 :meth:`CaptureWorker.mark_published` and :meth:`CaptureWorker.stats` (one lock guards the slot and the
-counters). :meth:`CaptureWorker.stop` returns within its timeout; a thread blocked in a device read that
+counters). ``on_frame``, when given, is called on the capture thread after each new frame is stored (outside
+the lock; it must not block: the service hands it to the event loop). :meth:`CaptureWorker.stop` returns within
+its timeout; a thread blocked in a device read that
 ignores timeouts (a live OpenCV device) finishes on its own once the read returns (daemon threads never hold
 up the process).
 """
@@ -27,6 +29,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -103,8 +106,10 @@ class CaptureWorker:
         read_timeout_s: float = 1.0,
         backoff: Backoff | None = None,
         fps_window_s: float = 2.0,
+        on_frame: Callable[[str], object] | None = None,
     ) -> None:
         self.config = config
+        self._on_frame = on_frame
         self.name = config.name
         self.context = context or SourceContext()
         self._clock = self.context.clock
@@ -316,3 +321,5 @@ class CaptureWorker:
             ms = (done - received) / 1e6
             self._processing_ms = ms if self._frames == 1 else 0.9 * self._processing_ms + 0.1 * ms
             self._state = WorkerState.RUNNING
+        if self._on_frame is not None:
+            self._on_frame(self.name)

@@ -1,14 +1,22 @@
-"""The camera service: capture workers per camera, one synchronised frame set per output tick.
+"""The camera service: capture workers per camera, synchronised frame sets on ``camera.frames``.
 
 Each camera runs in its own :class:`~vlacell.camera.capture.CaptureWorker` thread (source -> pipeline ->
-JPEG). A publisher task on the event loop ticks at ``output_rate_hz`` on an absolute schedule of the runtime
-clock (tick ``k`` is due at ``start + k * period``: no drift; a tick that is more than a period late is
-skipped and counted, never bunched), takes every camera's newest frame, assembles them with
-:func:`~vlacell.camera.sync.assemble` and publishes a ``FrameSet`` on ``camera.frames``:
+JPEG). A publisher task on the event loop decides when a set goes out (``frame_set_timing``, see
+:mod:`vlacell.camera.timing`):
+
+- ``arrival`` (default): as soon as every required camera has a frame newer than the last set's. The workers
+  announce each new frame through one :class:`~vlacell.core.bridge.BridgeQueue` (the thread-to-loop
+  crossing), so the set leaves when its last frame is processed, within the rate bounds of that module.
+- ``tick``: at ``output_rate_hz`` on an absolute schedule of the runtime clock (tick ``k`` is due at ``start +
+  k * period``: no drift; a tick that is more than a period late is skipped and counted, never bunched).
+
+Either way it takes every camera's newest frame, assembles them with :func:`~vlacell.camera.sync.assemble`
+and publishes a ``FrameSet``:
 
 - one ``CameraFrame`` per fresh camera: ``rgb8`` pixels or the ``jpeg`` bitstream (per camera config),
   ``header.stamp_ns`` = capture time, ``header.seq`` = the camera's frame number, ``frame_id`` = its name;
-- ``FrameSet.header.stamp_ns`` = the tick time (wall clock); ``complete`` / ``missing`` per the rules of
+- ``FrameSet.header.stamp_ns`` = the publish time (the runtime clock's wall reading); ``complete`` /
+  ``missing`` per the rules of
   :mod:`vlacell.camera.sync` (a stale frame is left out with the reason, never reused).
 
 Readiness: every required camera has a frame younger than its staleness bound, and frame sets are going out.
@@ -27,8 +35,10 @@ from vlacell.camera.config import CameraConfig
 from vlacell.camera.settings import CameraSettings
 from vlacell.camera.sources.base import FrameSource, SourceContext
 from vlacell.camera.sync import Assembly, ProcessedFrame, assemble, frame_age_ns
+from vlacell.camera.timing import FrameSetTiming, arrival_wait_ns
 from vlacell.contracts.messages import CameraFrame, FrameSet, Header, PixelFormat
-from vlacell.contracts.topics import CAMERA_FRAMES
+from vlacell.contracts.topics import CAMERA_FRAMES, Delivery
+from vlacell.core.bridge import BridgeQueue, QueueClosed
 from vlacell.core.bus import BusError, Publisher
 from vlacell.core.cellclock import CellClock
 from vlacell.core.logs import RateLimitedLog
@@ -77,6 +87,7 @@ class CameraService(Service):
         self.last_assembly: Assembly | None = None
         self.last_publish_monotonic_ns: int | None = None
         self._published_seq: dict[str, int] = {}  # camera -> sequence of its frame in the last published set
+        self._arrivals: BridgeQueue[str] | None = None  # cameras announcing a new frame (arrival timing)
         #: per camera: publish time minus capture time of every frame published (ns, newest last)
         self.latency_ns: dict[str, deque[int]] = {c.name: deque(maxlen=LATENCY_WINDOW) for c in self.cameras}
 
@@ -91,6 +102,8 @@ class CameraService(Service):
         context = SourceContext(clock=runtime.clock, bus=runtime.bus)
         backoff = Backoff(settings.reconnect_initial_s, settings.reconnect_max_s)
         self._pub = runtime.bus.publisher(CAMERA_FRAMES)
+        if settings.frame_set_timing is FrameSetTiming.ARRIVAL:
+            self._arrivals = BridgeQueue(asyncio.get_running_loop(), Delivery.LATEST, depth=1)
         for camera in self.cameras:
             self.workers[camera.name] = CaptureWorker(
                 camera,
@@ -98,6 +111,7 @@ class CameraService(Service):
                 source=self._sources.get(camera.name),
                 read_timeout_s=settings.read_timeout_s,
                 backoff=backoff,
+                on_frame=self._arrivals.put if self._arrivals is not None else None,
             )
         for worker in self.workers.values():
             worker.start()
@@ -110,6 +124,8 @@ class CameraService(Service):
         budget; a thread stuck in an uninterruptible device read is left to end on its own)."""
         self._stopping = True
         self._watch.uninstall()
+        if self._arrivals is not None:
+            self._arrivals.close()
         for worker in self.workers.values():
             worker.request_stop()
         budget_s = self.settings.shutdown_timeout_ms / 1000 * 0.4
@@ -124,6 +140,35 @@ class CameraService(Service):
     # -- publishing (event loop) ----------------------------------------------------------------------
 
     async def _publish_loop(self) -> None:
+        if self._arrivals is not None:
+            await self._arrival_loop(self._arrivals)
+        else:
+            await self._tick_loop()
+
+    async def _arrival_loop(self, arrivals: BridgeQueue[str]) -> None:
+        """Arrival timing: publish when :func:`~vlacell.camera.timing.arrival_wait_ns` says so; between, wait
+        for the next frame's announcement, at most until that time (and at most :data:`HELD_POLL_S` of host
+        time, so that the runtime clock's own pace, the cell's time included, decides). While the twin holds
+        the cell's time (lockstep), fresh frames go out at once: the minimum gap would never pass."""
+        assert self.runtime is not None
+        clock = self.runtime.clock
+        period_ns = round(1e9 / self.settings.output_rate_hz)
+        last_ns = clock.monotonic_ns()
+        while True:
+            fresh = self._fresh_frames()
+            wait_ns = arrival_wait_ns(clock.monotonic_ns(), last_ns, fresh, period_ns)
+            if wait_ns == 0 or (fresh and isinstance(clock, CellClock) and clock.paused):
+                self.publish_once()
+                last_ns = clock.monotonic_ns()
+                continue
+            try:
+                await asyncio.wait_for(arrivals.get(), min(wait_ns / 1e9, HELD_POLL_S))
+            except TimeoutError:
+                pass
+            except QueueClosed:
+                return
+
+    async def _tick_loop(self) -> None:
         assert self.runtime is not None
         clock = self.runtime.clock
         period_ns = round(1e9 / self.settings.output_rate_hz)
@@ -157,12 +202,16 @@ class CameraService(Service):
                     return
 
     def _fresh_frames(self) -> bool:
-        """Whether every required camera's newest frame is newer than the one in the last published set."""
-        for name in self._required:
+        """Whether every required camera's newest frame is newer than the one in the last published set
+        (with no required camera: whether any camera's is)."""
+
+        def new(name: str) -> bool:
             latest = self.workers[name].latest()
-            if latest is None or latest.sequence <= self._published_seq.get(name, -1):
-                return False
-        return True
+            return latest is not None and latest.sequence > self._published_seq.get(name, -1)
+
+        if self._required:
+            return all(new(name) for name in self._required)
+        return any(new(name) for name in self.workers)
 
     def publish_once(self) -> FrameSet:
         """Assemble and publish one frame set now (the publisher task's tick; tests call it directly)."""

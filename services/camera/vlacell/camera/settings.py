@@ -14,6 +14,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from vlacell.camera.config import CameraConfig, load_cameras, parse_cameras
+from vlacell.camera.timing import FrameSetTiming
 from vlacell.contracts.ports import HTTP_PORTS
 from vlacell.core.settings import ServiceSettings
 
@@ -29,6 +30,11 @@ class CameraSettings(ServiceSettings):
         default_factory=list, description="the cameras as a JSON list (instead of config_file)"
     )
     output_rate_hz: float = Field(default=30.0, gt=0, le=240, description="frame sets published per second")
+    frame_set_timing: FrameSetTiming = Field(
+        default=FrameSetTiming.ARRIVAL,
+        description="'arrival': a set as soon as every required camera has a new frame (at most 4/3 of "
+        "output_rate_hz, at least every 1.5 periods); 'tick': on a fixed output_rate_hz schedule",
+    )
     read_timeout_s: float = Field(
         default=1.0, gt=0, le=30, description="a source delivering nothing this long is reconnected"
     )
