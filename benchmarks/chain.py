@@ -36,7 +36,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vlacell.tools.latency import STAGES, ChunkChain, percentile
+from vlacell.tools.latency import DETAIL_STAGES, LABELS, STAGES, ChunkChain, ordered_stages, percentile
 
 VARIANTS: dict[str, dict[str, str]] = {
     "sets on arrival (shipped)": {},
@@ -98,6 +98,16 @@ def main() -> int:
     shipped, baseline = VARIANTS  # the first is what ships, the second its baseline
     base, new = medians[baseline], medians[shipped]
     per_episode = [v for r in results[shipped] for v in r["per_episode_p50"]]
+    for variant in VARIANTS:  # the chain stage by stage, from the chunks' and states' own stamps
+        chains = [ChunkChain(**c).stages_ms for r in results[variant] for c in r["chains"]]
+        print(f"\n## {variant}: where the time goes ({len(chains)} chunks pooled)")
+        print("| stage | p50 ms | p90 ms | p99 ms | mean ms |\n|---|---|---|---|---|")
+        for stage in ordered_stages():
+            values = [c[stage] for c in chains if stage in c]
+            if values:
+                label = f"↳ {LABELS[stage]}" if stage in DETAIL_STAGES else LABELS[stage]
+                print(f"| {label} | {percentile(values, 0.5):.1f} | {percentile(values, 0.9):.1f} | "
+                      f"{percentile(values, 0.99):.1f} | {statistics.fmean(values):.1f} |")  # fmt: skip
     print(f"\ntotal p50: shipped {new:.0f} ms vs baseline {base:.0f} ms (x{new / base:.2f}); target <= 40 ms: "
           f"{'met' if new <= 40 else 'MISSED'}; median of per-episode p50s: "
           f"{statistics.median(per_episode):.0f} ms")  # fmt: skip

@@ -35,6 +35,7 @@ from vlacell.contracts.messages import (
     Header,
     Message,
     SchemaError,
+    check_version,
     decode_as,
     encode,
     encoding_of,
@@ -329,10 +330,7 @@ class Subscription[M: Message](_SubscriptionBase[Received[M]]):
         want = self.topic.message
         if schema != want.SCHEMA:
             raise SchemaError(f"topic {self.topic.name} carries {want.SCHEMA}, payload is {schema}")
-        if version != want.VERSION:
-            raise SchemaError(
-                f"incompatible schema version: {schema} v{version} received, this process reads v{want.VERSION}"
-            )
+        check_version(want, version)
         return decode_as(want, payload)
 
     async def get(self) -> Received[M]:

@@ -13,6 +13,11 @@ clock, so a service can start before the twin, and a cell without a twin (a real
 ``cell.clock``) runs on the host's time throughout (``clock=auto``, the default). ``sleep(s)`` waits until the
 cell's time has advanced by ``s``.
 
+For stamps (when a frame set went out, when an inference ran), :meth:`CellClock.stamp_ns` reads finer: the newest
+cell time plus the host time since its tick arrived (scaled by the real-time factor, at most one tick interval,
+none while the time is held), so a stage of a few milliseconds is not rounded to the twin's 8 ms tick.
+Scheduling and staleness keep to ``now_ns()``. :func:`stamp_now_ns` reads either kind of clock so.
+
 Threading: :meth:`advance` may be called from any thread (the bus delivers on Zenoh's threads); sleepers live
 on one asyncio loop and are woken through ``call_soon_threadsafe``, at most one wake-up pending at a time.
 """
@@ -24,6 +29,7 @@ import heapq
 import itertools
 import threading
 import time
+from collections.abc import Callable
 
 from vlacell.core.clock import Clock, SystemClock
 
@@ -31,9 +37,17 @@ from vlacell.core.clock import Clock, SystemClock
 class CellClock:
     """See the module docstring. ``fallback`` is read until the first tick (the host's clock by default)."""
 
-    def __init__(self, fallback: Clock | None = None, *, required: bool = True) -> None:
+    def __init__(
+        self,
+        fallback: Clock | None = None,
+        *,
+        required: bool = True,
+        host_monotonic_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         """``required``: readiness needs ticks (``clock=cell``); otherwise (``clock=auto``) a cell without a twin
-        simply runs on ``fallback``."""
+        simply runs on ``fallback``. ``host_monotonic_ns``: the host's monotonic clock (when ticks arrive, and
+        :meth:`stamp_ns`'s reading between them; tests pass a fake)."""
+        self._host_ns = host_monotonic_ns
         self._fallback: Clock = fallback if fallback is not None else SystemClock()
         self.required = required
         self._lock = threading.Lock()
@@ -42,6 +56,7 @@ class CellClock:
         self._real_time_factor = 0.0
         self._paused = False
         self._ticks = 0
+        self._tick_interval_ns = 0  # between the last two cell times received (0 until two arrived)
         self._sleepers: list[tuple[int, int, asyncio.Future[None]]] = []
         self._ids = itertools.count()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -61,6 +76,20 @@ class CellClock:
     def monotonic_ns(self) -> int:
         return self.now_ns()
 
+    def stamp_ns(self) -> int:
+        """The cell's time for a stamp (ns): :meth:`now_ns` plus the host time since that tick arrived, times the
+        real-time factor (1 until one is reported), at most one tick interval (the next tick would have said
+        more) and nothing while the twin holds the time. Before the first tick: the fallback clock's."""
+        with self._lock:
+            now, arrived, interval = self._now_ns, self._last_tick_wall_ns, self._tick_interval_ns
+            rtf, paused = self._real_time_factor, self._paused
+        if now is None or arrived is None:
+            return self._fallback.now_ns()
+        if paused or interval <= 0:
+            return now
+        elapsed_ns = (self._host_ns() - arrived) * (rtf if rtf > 0 else 1.0)
+        return now + min(round(elapsed_ns), interval)
+
     @property
     def real_time_factor(self) -> float:
         """The twin's last reported simulated seconds per wall second."""
@@ -78,7 +107,7 @@ class CellClock:
     def wall_ns_since_tick(self) -> int | None:
         """Host nanoseconds since the last tick arrived (None before the first)."""
         last = self._last_tick_wall_ns
-        return None if last is None else time.monotonic_ns() - last
+        return None if last is None else self._host_ns() - last
 
     # -- following ---------------------------------------------------------------------------------------
 
@@ -87,11 +116,13 @@ class CellClock:
         thread."""
         with self._lock:
             self._ticks += 1
-            self._last_tick_wall_ns = time.monotonic_ns()
+            self._last_tick_wall_ns = self._host_ns()
             self._real_time_factor = real_time_factor
             self._paused = paused
             if self._now_ns is not None and stamp_ns <= self._now_ns:
                 return
+            if self._now_ns is not None:
+                self._tick_interval_ns = stamp_ns - self._now_ns
             self._now_ns = stamp_ns
             due = bool(self._sleepers) and self._sleepers[0][0] <= stamp_ns
             wake = due and not self._wake_pending
@@ -144,3 +175,8 @@ class CellClock:
             with self._lock:
                 self._sleepers = [s for s in self._sleepers if s[2] is not future]
                 heapq.heapify(self._sleepers)
+
+
+def stamp_now_ns(clock: Clock) -> int:
+    """A stamp of now on ``clock``: :meth:`CellClock.stamp_ns` on the cell's clock, ``now_ns()`` on any other."""
+    return clock.stamp_ns() if isinstance(clock, CellClock) else clock.now_ns()

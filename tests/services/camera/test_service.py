@@ -130,6 +130,11 @@ async def test_twin_device_streams_become_frame_sets_and_a_stalled_one_is_flagge
             for name in ("vlacell_camera_fps", "vlacell_camera_drops_total", "vlacell_camera_reconnects_total",
                          "vlacell_camera_frame_age_seconds", "vlacell_camera_sets_total"):  # fmt: skip
                 assert f'{name}{{service="camera",cell="{cell}"' in metrics, name
+            # the chain's first stage, per camera, every frame published
+            for cam in ("top", "side", "wrist"):
+                prefix = f'vlacell_camera_capture_to_set_ms_count{{service="camera",cell="{cell}",camera="{cam}"}} '
+                count = next(ln for ln in metrics.splitlines() if ln.startswith(prefix))
+                assert int(count.removeprefix(prefix)) >= 1, count
         finally:
             task.cancel()
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from vlacell.camera.timing import FALLBACK_PERIODS, MIN_GAP_PERIODS, arrival_wait_ns
+from vlacell.camera.timing import (
+    FALLBACK_PERIODS,
+    MIN_GAP_PERIODS,
+    WAIT_GAIN_PERIODS,
+    arrival_wait_ns,
+    wait_gain_ns,
+)
 
 PERIOD_NS = 33_333_333  # 30 Hz
 GAP_NS = round(MIN_GAP_PERIODS * PERIOD_NS)
@@ -39,3 +45,35 @@ def test_the_bounds_keep_the_rate_between_two_thirds_and_four_thirds_of_the_outp
 def test_a_period_that_is_not_positive_is_refused(period_ns: int) -> None:
     with pytest.raises(ValueError, match="must be positive"):
         arrival_wait_ns(0, 0, True, period_ns)
+
+
+MS = 1_000_000
+GAIN_CASES = [
+    # (capture times of the required cameras' newest frames, ms, with a 100 ms period; expected gain, ms)
+    pytest.param((0,), 0, id="one camera: nothing to wait for"),
+    pytest.param((100, 100, 100), 0, id="one cohort (the twin renders all three in a tick)"),
+    pytest.param(
+        (100, 0, 0), 100, id="a cohort out of phase: two cameras' frames a period behind the third's"
+    ),
+    pytest.param((100, 60, 55), 0, id="within half a period: not lagging"),
+    pytest.param((67, 33, 0), 0, id="phases spread evenly: waiting cannot make the set younger"),
+    pytest.param((60, 0), 20, id="two phases 0.6 period apart: a small gain (0.2 period)"),
+    pytest.param(
+        (100, 100, -200), 100, id="one camera three periods behind: its next frame, one period younger"
+    ),
+]
+
+
+@pytest.mark.parametrize(("captures_ms", "gain_ms"), GAIN_CASES)
+def test_wait_gain(captures_ms: tuple[int, ...], gain_ms: int) -> None:
+    captures = [1_700_000_000_000_000_000 + c * MS for c in captures_ms]
+    assert wait_gain_ns(captures, 100 * MS) == gain_ms * MS
+
+
+def test_the_twin_out_of_phase_waits_and_in_phase_does_not() -> None:
+    """At 30 Hz: the lagging twin cameras are worth the wait (40 ms > a quarter period), a cohort is not."""
+    threshold = WAIT_GAIN_PERIODS * PERIOD_NS
+    assert wait_gain_ns([100 * MS, 60 * MS, 60 * MS], PERIOD_NS) >= threshold
+    assert wait_gain_ns([100 * MS, 100 * MS, 100 * MS], PERIOD_NS) < threshold
+    with pytest.raises(ValueError, match="must be positive"):
+        wait_gain_ns([0, 1], 0)

@@ -131,6 +131,10 @@ def check_chunk(chunk: ActionChunk, stamp: int) -> None:
     assert chunk.action_names == REFERENCE_ACTION_NAMES
     steps = np.diff(np.concatenate([[stamp], chunk.target_stamps_ns]))
     assert steps.min() > 0 and steps.max() - steps.min() <= 1  # one step period apart, from the stamp on
+    timing = chunk.timing  # the chain's policy stamps: frame set -> observation -> inference -> publish
+    assert timing is not None and timing.frameset_stamp_ns == stamp  # the harness stamps its sets so
+    assert stamp <= timing.observation_ns <= timing.inference_start_ns < timing.inference_end_ns
+    assert timing.inference_end_ns <= chunk.header.stamp_ns
 
 
 @pytest.mark.lerobot
@@ -145,7 +149,9 @@ async def test_chunks_follow_the_episode_and_bad_observations_are_rejected(harne
     stamp = harness.inputs()
     await harness.settle()
     harness.episode(EpisodeEventKind.STARTED)  # starting the episode asks for a chunk at once
-    check_chunk(await harness.chunk(), stamp)
+    chunk = await harness.chunk()
+    check_chunk(chunk, stamp)
+    assert chunk.timing is not None and chunk.timing.request_ns is None  # the episode start, not a request
     observation = (await asyncio.wait_for(harness.observations.get(), 10)).message
     assert observation.header.stamp_ns == stamp and observation.task == TASK
     assert observation.state.shape == (7,) and len(observation.frames.frames) == 3
@@ -165,11 +171,21 @@ async def test_chunks_follow_the_episode_and_bad_observations_are_rejected(harne
     stamp = harness.inputs()
     # The service kept going, and the request rejected above still stands: the first usable observation answers
     # it without a new request.
-    check_chunk(await harness.chunk(), stamp)
+    chunk = await harness.chunk()
+    check_chunk(chunk, stamp)
+    assert chunk.timing is not None and chunk.timing.request_ns is not None  # the standing request's arrival
+    assert chunk.timing.request_ns < stamp <= chunk.timing.observation_ns
 
     metrics = (await harness.client.get("/metrics")).text
     assert 'reason="stale"} 1' in metrics and 'reason="incomplete"} 1' in metrics
     assert "vlacell_policy_chunks_total" in metrics
+    for stage, count in (("inference", 2), ("frameset_to_observation", 2), ("request_to_chunk", 1)):
+        cell = harness.service.settings.cell
+        line = f'vlacell_policy_stage_ms_count{{service="policy",cell="{cell}",stage="{stage}"}}'
+        assert f"{line} {count}" in metrics, (
+            stage,
+            [ln for ln in metrics.splitlines() if "stage_ms_count" in ln],
+        )
     info = (await harness.client.get("/info")).json()
     assert info["chunks_published"] == 2 and info["episode"]["task"] == TASK
     assert info["last_rejection"].startswith("incomplete") and info["latency"]["inference"]["last_ms"] > 0
@@ -415,10 +431,13 @@ async def test_a_request_waits_for_the_next_frame_set_when_the_newest_is_old(
         await asyncio.sleep(0.1)
         new = harness.inputs()
         chunk = await harness.chunk(10)
-        if wait_ms:
+        assert chunk.timing is not None
+        if wait_ms:  # the observation was taken after the new frame set, and says so
             assert chunk.observation_stamp_ns == new and harness.service.fresh_waits == 1
+            assert chunk.timing.observation_ns >= new and chunk.timing.frameset_stamp_ns == new
         else:
             assert chunk.observation_stamp_ns == old and harness.service.fresh_waits == 0
+            assert chunk.timing.observation_ns < new and chunk.timing.frameset_stamp_ns == old
         metrics = (await harness.client.get("/metrics")).text
         name = "vlacell_policy_fresh_frame_waits_total{"
         arrived = [ln for ln in metrics.splitlines() if ln.startswith(name) and 'result="arrived"' in ln]

@@ -31,6 +31,7 @@ def test_steps_apply_in_time_and_hold_for_one_period() -> None:
     assert ex.due(stamps[1]).action[0] == 2  # type: ignore[union-attr]
     step = ex.due(stamps[2] + P - 1)
     assert step is not None and step.action[0] == 3 and step.chunk_stamp_ns == 7
+    assert step.chunk_received_ns is None  # the caller did not say when the chunk came
     assert ex.due(stamps[2] + P) is None, "after its period the last step expires"
 
 
@@ -58,14 +59,16 @@ def test_a_chunk_wholly_in_the_past_queues_nothing_and_counts_every_step() -> No
 def test_overlapping_chunks_merge_with_the_strategy(strategy: MergeStrategy) -> None:
     ex = ActionExecutor(strategy)
     old_stamps, old = chunk(0, 10, 1.0)
-    ex.add_chunk(old_stamps, old, chunk_stamp_ns=1, now_ns=0)
+    ex.add_chunk(old_stamps, old, chunk_stamp_ns=1, now_ns=0, received_ns=1)
     new_stamps, new = chunk(5 * P + 1_000, 10, 3.0)  # same grid, 1 us jitter
-    result = ex.add_chunk(new_stamps, new, chunk_stamp_ns=2, now_ns=5 * P)
+    result = ex.add_chunk(new_stamps, new, chunk_stamp_ns=2, now_ns=5 * P, received_ns=5 * P + 3)
     assert result.merged == 5 and result.queued == 10
     w_old, w_new = WEIGHTS[strategy]
     step = ex.due(int(new_stamps[0]))
     assert step is not None and step.action[0] == pytest.approx(w_old * 1.0 + w_new * 3.0)
-    assert step.chunk_stamp_ns == 2
+    assert (
+        step.chunk_stamp_ns == 2 and step.chunk_received_ns == 5 * P + 3
+    )  # a merged step is the new chunk's
     late = ex.due(int(new_stamps[7]))
     assert late is not None and late.action[0] == pytest.approx(3.0), (
         "beyond the old chunk only new steps exist"

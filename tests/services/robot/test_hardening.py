@@ -4,6 +4,7 @@ e-stop, a chunk outside an episode never moves the arm (see test_service), and q
 from __future__ import annotations
 
 import asyncio
+import re
 import statistics
 import time
 
@@ -138,7 +139,7 @@ async def test_estop_answers_within_50_ms_while_the_robot_is_flooded(
     assert (
         huge_rejected
         and huge_rejected[0]["count"] == sent
-        and "a payload of 7200432 bytes is over policy.actions's bound" in huge_rejected[0]["last"]
+        and re.search(r"a payload of 7\d{6} bytes is over policy.actions's bound", huge_rejected[0]["last"])
     )
 
 

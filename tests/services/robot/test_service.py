@@ -111,12 +111,23 @@ async def test_policy_chunk_runs_and_the_executor_asks_for_more(cell: Cell) -> N
     state = await cell.latest()
     assert state.mode is ControlMode.CHUNK
     assert state.applied_linear_mps[1] == pytest.approx(0.05, abs=1e-6)
+    # the chain's robot end: the step's chunk, and when it arrived (after it was sent, before this tick)
+    assert state.applied_observation_stamp_ns == now
+    received = state.applied_chunk_received_ns
+    assert received is not None and now <= received <= state.header.stamp_ns
     first = (await asyncio.wait_for(requests.get(), 3)).message  # the episode start asks at once
     assert first.remaining_steps == 0 and first.last_chunk_stamp_ns == 0
     request = first
     while request.last_chunk_stamp_ns == 0:  # then, running the chunk, it asks for the next one at half
         request = (await asyncio.wait_for(requests.get(), 3)).message
     assert request.remaining_steps <= n // 2 and request.last_chunk_stamp_ns == now
+    metrics = (await cell.http("GET", "/metrics")).text
+    for stage in (
+        "chunk_to_received",
+        "received_to_applied",
+        "capture_to_applied",
+    ):  # one chunk, counted once
+        assert re.search(rf'vlacell_robot_stage_ms_count\{{[^}}]*stage="{stage}"\}} 1\n', metrics), stage
 
 
 async def test_one_authority_at_a_time_and_the_arm_holds_when_it_changes(cell: Cell) -> None:

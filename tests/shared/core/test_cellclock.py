@@ -10,7 +10,7 @@ import pytest
 from vlacell.contracts.messages import ClockTick
 from vlacell.contracts.topics import CELL_CLOCK
 from vlacell.core.bus import Bus
-from vlacell.core.cellclock import CellClock
+from vlacell.core.cellclock import CellClock, stamp_now_ns
 from vlacell.core.clock import ManualClock
 from vlacell.core.memory import MemoryNetwork
 from vlacell.core.runtime import Service, ServiceRuntime, running
@@ -112,3 +112,46 @@ async def test_before_any_tick_sleeps_follow_the_fallback_clock() -> None:
     await asyncio.sleep(0.05)
     clock.advance(due)  # the twin appears: its time takes over at once
     await asyncio.wait_for(waiter, 1.0)
+
+
+class FakeHost:
+    """The host's monotonic clock, moved by hand."""
+
+    def __init__(self) -> None:
+        self.ns = 10**12
+
+    def __call__(self) -> int:
+        return self.ns
+
+
+TICK = 8_000_000
+
+
+@pytest.mark.parametrize(
+    ("since_tick_ns", "rtf", "paused", "stamp_offset_ns"),
+    [
+        (0, 1.0, False, 0),  # right on the tick
+        (3_000_000, 1.0, False, 3_000_000),  # between ticks: the host time since the tick
+        (3_000_000, 0.5, False, 1_500_000),  # a twin at half real time: half of it
+        (3_000_000, 0.0, False, 3_000_000),  # no factor reported yet: real time
+        (20_000_000, 1.0, False, TICK),  # never past the next tick's time (it is late, or the twin slowed)
+        (3_000_000, 1.0, True, 0),  # the twin holds the time: it does not pass
+    ],
+)
+def test_stamps_read_between_ticks(
+    since_tick_ns: int, rtf: float, paused: bool, stamp_offset_ns: int
+) -> None:
+    host = FakeHost()
+    clock = CellClock(host_monotonic_ns=host)
+    clock.advance(T0, real_time_factor=rtf)
+    assert clock.stamp_ns() == T0, "one tick: no interval known yet, the tick's time"
+    clock.advance(T0 + TICK, real_time_factor=rtf, paused=paused)
+    host.ns += since_tick_ns
+    assert clock.stamp_ns() == T0 + TICK + stamp_offset_ns
+    assert clock.now_ns() == T0 + TICK, "scheduling keeps to the ticks"
+    assert stamp_now_ns(clock) == clock.stamp_ns() and stamp_now_ns(ManualClock(epoch_ns=T0)) == T0
+
+
+def test_stamps_before_the_first_tick_read_the_fallback() -> None:
+    clock = CellClock(ManualClock(start_ns=7, epoch_ns=T0), host_monotonic_ns=FakeHost())
+    assert clock.stamp_ns() == T0 + 7

@@ -31,19 +31,45 @@ from typing import Any
 
 from vlacell.contracts.messages import ActionChunk, ControlMode, FrameSet, Message, RobotState
 
-#: the stages in chain order (names in the table and the JSON)
+#: the stages in chain order (names in the table and the JSON); every recording has them
 STAGES: tuple[str, ...] = ("capture_to_frameset", "frameset_to_chunk", "chunk_to_applied", "total")
+#: the finer split of the middle two, from the chunk's ``timing`` and the state's ``applied_chunk_received_ns``
+#: (recordings made since those stamps exist): stage -> the coarse stage it splits
+DETAIL_STAGES: dict[str, str] = {
+    "frameset_to_observation": "frameset_to_chunk",
+    "observation_to_inference": "frameset_to_chunk",
+    "inference": "frameset_to_chunk",
+    "inference_to_chunk": "frameset_to_chunk",
+    "chunk_to_received": "chunk_to_applied",
+    "received_to_applied": "chunk_to_applied",
+}
 LABELS = {
     "capture_to_frameset": "capture -> frame set published",
     "frameset_to_chunk": "frame set -> chunk published",
     "chunk_to_applied": "chunk published -> first step applied",
     "total": "capture -> first step applied",
+    "frameset_to_observation": "frame set -> observation taken (transport, request, fresh-frame wait)",
+    "observation_to_inference": "observation -> inference start",
+    "inference": "inference",
+    "inference_to_chunk": "inference end -> chunk published",
+    "chunk_to_received": "chunk published -> received by the robot",
+    "received_to_applied": "received -> first step applied (step due, control tick)",
 }
+
+
+def ordered_stages() -> list[str]:
+    """Every stage in table order: each coarse stage followed by its detail stages."""
+    out: list[str] = []
+    for stage in STAGES:
+        out.append(stage)
+        out += [d for d, parent in DETAIL_STAGES.items() if parent == stage]
+    return out
 
 
 @dataclass(frozen=True)
 class ChunkChain:
-    """One chunk's chain, ms from its capture stamp (and its own times, ns on the cell's clock)."""
+    """One chunk's chain, ms from its capture stamp (and its own times, ns on the cell's clock; the policy's and
+    the robot's stamps None where the recording lacks them)."""
 
     capture_ns: int
     frameset_ns: int
@@ -51,15 +77,35 @@ class ChunkChain:
     applied_ns: int
     first_due_ms: float
     step_ms: float
+    request_ns: int | None = None
+    observation_ns: int | None = None
+    inference_start_ns: int | None = None
+    inference_end_ns: int | None = None
+    received_ns: int | None = None
 
     @property
     def stages_ms(self) -> dict[str, float]:
-        return {
+        """Every stage this chunk's stamps give (the coarse ones always)."""
+        out = {
             "capture_to_frameset": (self.frameset_ns - self.capture_ns) / 1e6,
             "frameset_to_chunk": (self.chunk_ns - self.frameset_ns) / 1e6,
             "chunk_to_applied": (self.applied_ns - self.chunk_ns) / 1e6,
             "total": (self.applied_ns - self.capture_ns) / 1e6,
         }
+        obs, start, end = self.observation_ns, self.inference_start_ns, self.inference_end_ns
+        if obs is not None and start is not None and end is not None:
+            out |= {
+                "frameset_to_observation": (obs - self.frameset_ns) / 1e6,
+                "observation_to_inference": (start - obs) / 1e6,
+                "inference": (end - start) / 1e6,
+                "inference_to_chunk": (self.chunk_ns - end) / 1e6,
+            }
+        if self.received_ns is not None:
+            out |= {
+                "chunk_to_received": (self.received_ns - self.chunk_ns) / 1e6,
+                "received_to_applied": (self.applied_ns - self.received_ns) / 1e6,
+            }
+        return out
 
     @property
     def lost_first_step(self) -> bool:
@@ -77,8 +123,8 @@ class LatencyReport:
     def stats(self) -> dict[str, dict[str, float]]:
         """Per stage: p50, p90, p99, mean (ms)."""
         out: dict[str, dict[str, float]] = {}
-        for stage in STAGES:
-            values = [c.stages_ms[stage] for c in self.chains]
+        for stage in ordered_stages():
+            values = [c.stages_ms[stage] for c in self.chains if stage in c.stages_ms]
             if values:
                 out[stage] = {"p50": percentile(values, 0.5), "p90": percentile(values, 0.9),
                               "p99": percentile(values, 0.99), "mean": statistics.fmean(values)}  # fmt: skip
@@ -100,7 +146,8 @@ def chains(messages: Iterable[Message]) -> LatencyReport:
     """Follow every chunk in ``messages`` (the recording's frame sets, chunks and robot states, in any order)."""
     frameset_at: dict[int, int] = {}  # oldest capture -> the first frame set's stamp
     chunks: list[ActionChunk] = []
-    applied_at: dict[int, int] = {}  # observation stamp -> the first state applying it
+    applied_at: dict[int, tuple[int, int | None]] = {}  # observation stamp -> the first state applying it:
+    # its stamp and when the robot received the chunk
     for message in messages:
         if isinstance(message, FrameSet) and message.frames:
             oldest = min(f.header.stamp_ns for f in message.frames)
@@ -111,8 +158,8 @@ def chains(messages: Iterable[Message]) -> LatencyReport:
             obs = message.applied_observation_stamp_ns
             if obs is not None:
                 previous = applied_at.get(obs)
-                if previous is None or message.header.stamp_ns < previous:
-                    applied_at[obs] = message.header.stamp_ns
+                if previous is None or message.header.stamp_ns < previous[0]:
+                    applied_at[obs] = (message.header.stamp_ns, message.applied_chunk_received_ns)
     followed: list[ChunkChain] = []
     no_frameset = never_applied = 0
     for chunk in chunks:
@@ -125,8 +172,16 @@ def chains(messages: Iterable[Message]) -> LatencyReport:
             continue
         targets = chunk.target_stamps_ns
         step_ms = float(targets[1] - targets[0]) / 1e6 if len(targets) > 1 else 0.0
-        followed.append(ChunkChain(obs, frameset_at[obs], chunk.header.stamp_ns, applied_at[obs],
-                                   float(targets[0] - obs) / 1e6, step_ms))  # fmt: skip
+        applied_ns, received_ns = applied_at[obs]
+        timing = chunk.timing
+        followed.append(ChunkChain(
+            obs, frameset_at[obs], chunk.header.stamp_ns, applied_ns, float(targets[0] - obs) / 1e6, step_ms,
+            request_ns=timing.request_ns if timing else None,
+            observation_ns=timing.observation_ns if timing else None,
+            inference_start_ns=timing.inference_start_ns if timing else None,
+            inference_end_ns=timing.inference_end_ns if timing else None,
+            received_ns=received_ns,
+        ))  # fmt: skip
     return LatencyReport(followed, len(chunks), no_frameset, never_applied)
 
 
@@ -136,12 +191,11 @@ def table(report: LatencyReport) -> list[str]:
     lines = [f"{report.chunks} chunks, {len(report.chains)} followed from capture to the first applied step "
              f"({report.no_frameset} without their frame set in the recording, {report.never_applied} never "
              f"applied)", "", "| stage | p50 ms | p90 ms | p99 ms | mean ms |", "|---|---|---|---|---|"]  # fmt: skip
-    for stage in STAGES:
+    for stage in ordered_stages():
         if stage in stats:
             s = stats[stage]
-            lines.append(
-                f"| {LABELS[stage]} | {s['p50']:.1f} | {s['p90']:.1f} | {s['p99']:.1f} | {s['mean']:.1f} |"
-            )
+            label = f"↳ {LABELS[stage]}" if stage in DETAIL_STAGES else LABELS[stage]
+            lines.append(f"| {label} | {s['p50']:.1f} | {s['p90']:.1f} | {s['p99']:.1f} | {s['mean']:.1f} |")
     if report.chains:
         first = report.chains[0]
         lost = sum(c.lost_first_step for c in report.chains)
@@ -159,19 +213,25 @@ def timeline_png(report: LatencyReport, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     t0 = min(c.capture_ns for c in report.chains)
-    fig, ax = plt.subplots(figsize=(10, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 5.5))
     x = [(c.capture_ns - t0) / 1e9 for c in report.chains]
     bottom = [0.0] * len(report.chains)
-    for stage, colour in zip(STAGES[:3], ("#4e79a7", "#f28e2b", "#59a14f"), strict=True):
+    detailed = all(set(DETAIL_STAGES) <= c.stages_ms.keys() for c in report.chains)
+    stages = ["capture_to_frameset", *DETAIL_STAGES] if detailed else list(STAGES[:3])
+    palette = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1")
+    for stage, colour in zip(stages, palette, strict=False):
         heights = [c.stages_ms[stage] for c in report.chains]
         ax.bar(x, heights, bottom=bottom, width=0.12, color=colour, label=LABELS[stage])
         bottom = [b + h for b, h in zip(bottom, heights, strict=True)]
+    ax.set_ylim(0, max(bottom) * 1.05)  # the tallest bar whole
     due = report.chains[0].first_due_ms
     ax.axhline(due, color="grey", linestyle="--", linewidth=1, label=f"first step due ({due:.0f} ms)")
     ax.set_xlabel("episode time of the capture (s)")
     ax.set_ylabel("ms after capture")
     ax.set_title("capture -> first motor command, per chunk")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(
+        loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=8, frameon=False
+    )  # off the bars
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

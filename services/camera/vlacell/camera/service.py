@@ -35,14 +35,14 @@ from vlacell.camera.config import CameraConfig
 from vlacell.camera.settings import CameraSettings
 from vlacell.camera.sources.base import FrameSource, SourceContext
 from vlacell.camera.sync import Assembly, ProcessedFrame, assemble, frame_age_ns
-from vlacell.camera.timing import FrameSetTiming, arrival_wait_ns
+from vlacell.camera.timing import WAIT_GAIN_PERIODS, FrameSetTiming, arrival_wait_ns, wait_gain_ns
 from vlacell.contracts.messages import CameraFrame, FrameSet, Header, PixelFormat
 from vlacell.contracts.topics import CAMERA_FRAMES, Delivery
 from vlacell.core.bridge import BridgeQueue, QueueClosed
 from vlacell.core.bus import BusError, Publisher
-from vlacell.core.cellclock import CellClock
+from vlacell.core.cellclock import CellClock, stamp_now_ns
 from vlacell.core.logs import RateLimitedLog
-from vlacell.core.metrics import Metric
+from vlacell.core.metrics import Histogram, Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime
 from vlacell.core.shutdown import ShutdownWatch
 
@@ -90,6 +90,10 @@ class CameraService(Service):
         self._arrivals: BridgeQueue[str] | None = None  # cameras announcing a new frame (arrival timing)
         #: per camera: publish time minus capture time of every frame published (ns, newest last)
         self.latency_ns: dict[str, deque[int]] = {c.name: deque(maxlen=LATENCY_WINDOW) for c in self.cameras}
+        #: the chain's first stage, every frame published: capture -> its frame set published (ms, per camera)
+        self.capture_to_set = Histogram(
+            "vlacell_camera_capture_to_set_ms", "capture to its frame set published, per camera (ms)"
+        )
 
     @property
     def shutting_down(self) -> bool:
@@ -146,7 +150,8 @@ class CameraService(Service):
             await self._tick_loop()
 
     async def _arrival_loop(self, arrivals: BridgeQueue[str]) -> None:
-        """Arrival timing: publish when :func:`~vlacell.camera.timing.arrival_wait_ns` says so; between, wait
+        """Arrival timing: publish when :func:`~vlacell.camera.timing.arrival_wait_ns` says so (a fresh set
+        counts as ready unless :meth:`_worth_waiting` for lagging cameras); between, wait
         for the next frame's announcement, at most until that time (and at most :data:`HELD_POLL_S` of host
         time, so that the runtime clock's own pace, the cell's time included, decides). While the twin holds
         the cell's time (lockstep), fresh frames go out at once: the minimum gap would never pass."""
@@ -156,8 +161,10 @@ class CameraService(Service):
         last_ns = clock.monotonic_ns()
         while True:
             fresh = self._fresh_frames()
-            wait_ns = arrival_wait_ns(clock.monotonic_ns(), last_ns, fresh, period_ns)
-            if wait_ns == 0 or (fresh and isinstance(clock, CellClock) and clock.paused):
+            held = isinstance(clock, CellClock) and clock.paused
+            ready = fresh and (held or not self._worth_waiting(period_ns))
+            wait_ns = arrival_wait_ns(clock.monotonic_ns(), last_ns, ready, period_ns)
+            if wait_ns == 0 or (fresh and held):
                 self.publish_once()
                 last_ns = clock.monotonic_ns()
                 continue
@@ -201,6 +208,12 @@ class CameraService(Service):
                 if clock.paused and self._fresh_frames():
                     return
 
+    def _worth_waiting(self, period_ns: int) -> bool:
+        """Whether the required cameras' newest frames lag each other so that waiting for the lagging ones'
+        next frames makes a younger set (:func:`~vlacell.camera.timing.wait_gain_ns`)."""
+        captures = [f.capture_ns for name in self._required if (f := self.workers[name].latest()) is not None]
+        return wait_gain_ns(captures, period_ns) >= WAIT_GAIN_PERIODS * period_ns
+
     def _fresh_frames(self) -> bool:
         """Whether every required camera's newest frame is newer than the one in the last published set
         (with no required camera: whether any camera's is)."""
@@ -221,7 +234,7 @@ class CameraService(Service):
         assembly = self.assemble(now_ns, now_mono)
         frames = tuple(self._wire_frame(frame) for frame in assembly.frames)
         message = FrameSet(
-            header=self._pub.header(stamp_ns=now_ns),
+            header=self._pub.header(stamp_ns=stamp_now_ns(clock)),
             frames=frames,
             complete=assembly.complete,
             missing=assembly.missing,
@@ -231,11 +244,12 @@ class CameraService(Service):
         except BusError as exc:
             self._warn.warning("publish", "frame set not published", error=str(exc))
             return message
-        published_ns = clock.now_ns()
+        published_ns = stamp_now_ns(clock)
         for frame in assembly.frames:
             self.workers[frame.camera].mark_published(frame.sequence)
             self._published_seq[frame.camera] = frame.sequence
             self.latency_ns[frame.camera].append(published_ns - frame.capture_ns)
+            self.capture_to_set.observe((published_ns - frame.capture_ns) / 1e6, camera=frame.camera)
         self.sets_published += 1
         self.sets_incomplete += 0 if assembly.complete else 1
         self.last_assembly = assembly
@@ -353,4 +367,5 @@ class CameraService(Service):
             sets,
             skew,
             skipped,
+            self.capture_to_set.metric(),
         ]

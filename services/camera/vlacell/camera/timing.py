@@ -14,12 +14,20 @@ Two timings (setting ``frame_set_timing``):
     slow required camera costs half a period, never the whole stream: the set then says what is missing, by the
     rules of :mod:`vlacell.camera.sync`).
 
+  "Every camera has a new frame" alone can lock into the wrong phase: cameras captured together (the twin's,
+  hardware-triggered ones) arrive one after the other, and a set that left on the first camera's frame of a
+  cycle holds the others' frames of the cycle before (a whole period old), and so does every set after it.
+  :func:`wait_gain_ns` catches that: when waiting for the next frame of the cameras that lag the newest by more
+  than half a period would make the set's oldest frame younger by :data:`WAIT_GAIN_PERIODS` or more, the set
+  waits for them (within the same bounds).
+
 Pure arithmetic on one clock's nanoseconds (the service's clock: the host's, or the cell's while a twin runs);
 no threads, no I/O.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import StrEnum
 
 
@@ -50,3 +58,31 @@ def arrival_wait_ns(now_ns: int, last_ns: int, fresh: bool, period_ns: int) -> i
     elapsed_ns = now_ns - last_ns
     due_ns = round((MIN_GAP_PERIODS if fresh else FALLBACK_PERIODS) * period_ns)
     return max(0, due_ns - elapsed_ns)
+
+
+#: arrival timing: the gain (in output periods) in the set's oldest capture that makes a set wait for lagging
+#: cameras' next frames (smaller gains are not worth delaying the set: camera phases are what they are)
+WAIT_GAIN_PERIODS = 0.25
+
+
+def wait_gain_ns(captures_ns: Sequence[int], period_ns: int) -> int:
+    """How much younger (ns) the oldest frame of the set would be if it waited for the next frame of every
+    camera lagging the newest capture by more than half a period, each expected one period after its last.
+
+    ``captures_ns``: the capture times of the required cameras' newest frames (one clock). Publishing now, the
+    set's age is ``now - oldest``; after the wait, ``arrival - new oldest``; the transport delay is common to
+    both, so the gain is ``newest - oldest - (last lagging arrival - new oldest)`` (an arrival no sooner than the
+    newest capture), never below 0. Cameras in
+    the same phase as the newest give 0; evenly spread phases give 0 (no waiting helps them)."""
+    if period_ns <= 0:
+        raise ValueError(f"the output period must be positive, not {period_ns} ns")
+    if len(captures_ns) < 2:
+        return 0
+    newest, oldest = max(captures_ns), min(captures_ns)
+    lagging = [c + period_ns for c in captures_ns if newest - c > period_ns // 2]
+    if not lagging:
+        return 0
+    keeping = [c for c in captures_ns if newest - c <= period_ns // 2]
+    new_oldest = min(keeping + lagging)
+    arrival = max(*lagging, newest)  # a frame expected before now (a camera far behind) cannot come sooner
+    return max(0, (newest - oldest) - (arrival - new_oldest))

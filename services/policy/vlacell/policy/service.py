@@ -26,6 +26,7 @@ import numpy as np
 from vlacell.contracts.messages import (
     ActionChunk,
     ChunkRequest,
+    ChunkTiming,
     EpisodeEvent,
     EpisodeEventKind,
     FrameSet,
@@ -45,10 +46,10 @@ from vlacell.contracts.topics import (
     topic,
 )
 from vlacell.core.bus import Publisher, Subscription
-from vlacell.core.cellclock import CellClock
+from vlacell.core.cellclock import CellClock, stamp_now_ns
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.logs import RateLimitedLog
-from vlacell.core.metrics import Metric
+from vlacell.core.metrics import Histogram, Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime, StartupError, freshness
 from vlacell.policy.features import FeatureMapping
 from vlacell.policy.runners.base import PolicyInput, PolicyOutput, PolicyRunner, RunnerError, make_runner
@@ -150,7 +151,12 @@ class PolicyService(Service):
         self.last_rejection = ""
         self._last_rejected: tuple[str, int | None] | None = None
         self.latency = {"inference": Latency(), "observation_to_publish": Latency()}
+        #: the policy's stages of the latency chain, every chunk published (ms on the cell's clock; a chunk's
+        #: ``timing`` carries the same stamps into the recording)
+        self.stages = Histogram("vlacell_policy_stage_ms", "the policy's stages of the latency chain (ms)")
         self._wanted, self._busy = asyncio.Event(), False
+        #: when the standing chunk request arrived (the clock's ns): the earliest not yet answered by a chunk
+        self._request_ns: int | None = None
         self._runner_lock = asyncio.Lock()
         self._warn = RateLimitedLog(log)
         self._subs: dict[str, Subscription[Any]] = {}
@@ -213,6 +219,7 @@ class PolicyService(Service):
     async def _on_episode(self, event: EpisodeEvent) -> None:
         self.generation += 1
         self.chunks_in_generation = 0
+        self._request_ns = None  # a request of the episode before is not this one's
         if event.kind is EpisodeEventKind.STARTED:
             self.enabled = False
             async with self._runner_lock:
@@ -263,6 +270,8 @@ class PolicyService(Service):
     async def _on_request(self, _request: ChunkRequest) -> None:
         self.requests += 1
         if self.enabled:
+            if self._request_ns is None:
+                self._request_ns = stamp_now_ns(self._clock)
             self._wanted.set()
 
     async def _retry(self) -> None:
@@ -354,11 +363,15 @@ class PolicyService(Service):
         try:
             await self._fresh_frame()
             policy_input, frames, age_ms = self.observe()
+            observation_ns = stamp_now_ns(self._clock)
+            request_ns = self._request_ns  # the standing request this observation answers (None: a retry)
             async with self._runner_lock:
                 t0 = time.perf_counter()
+                start_ns = stamp_now_ns(self._clock)
                 output = await in_daemon_thread(self.runner.infer, policy_input)
                 if self.settings.added_latency_ms:  # a slower model's timing, in the cell's time
                     await self._clock.sleep(self.settings.added_latency_ms / 1000)
+                end_ns = stamp_now_ns(self._clock)
                 self.latency["inference"].add((time.perf_counter() - t0) * 1000)
         except Rejected as exc:
             self._reject(exc.reason, str(exc))
@@ -369,7 +382,21 @@ class PolicyService(Service):
         if not self.enabled or generation != self.generation:
             self.discarded += 1
             return True
-        self._publish(policy_input, frames, output)
+        if request_ns is not None and self._request_ns == request_ns:
+            self._request_ns = None  # answered, with any that came while it was computed
+        timing = ChunkTiming(frameset_stamp_ns=frames.header.stamp_ns, request_ns=request_ns,
+                             observation_ns=observation_ns, inference_start_ns=max(observation_ns, start_ns),
+                             inference_end_ns=max(observation_ns, start_ns, end_ns))  # fmt: skip
+        published_ns = self._publish(policy_input, frames, output, timing)
+        for stage, since_ns, until_ns in (
+            ("frameset_to_observation", timing.frameset_stamp_ns, timing.observation_ns),
+            ("observation_to_inference", timing.observation_ns, timing.inference_start_ns),
+            ("inference", timing.inference_start_ns, timing.inference_end_ns),
+            ("inference_to_chunk", timing.inference_end_ns, published_ns),
+            ("request_to_chunk", timing.request_ns, published_ns),
+        ):
+            if since_ns is not None:
+                self.stages.observe((until_ns - since_ns) / 1e6, stage=stage)
         self.latency["observation_to_publish"].add(age_ms + (time.perf_counter() - started) * 1000)
         return True
 
@@ -396,14 +423,19 @@ class PolicyService(Service):
         except TimeoutError:
             self.fresh_timeouts += 1
 
-    def _publish(self, policy_input: PolicyInput, frames: FrameSet, output: PolicyOutput) -> None:
+    def _publish(
+        self, policy_input: PolicyInput, frames: FrameSet, output: PolicyOutput, timing: ChunkTiming
+    ) -> int:
+        """Publish the chunk (and its observation); the chunk's publish stamp (ns)."""
         stamp = policy_input.stamp_ns
         period_ns = round(output.step_period_s * 1e9)
         steps = np.arange(1, output.actions.shape[0] + 1, dtype=np.int64)
         actions = self._pubs["actions"]
-        actions.put(ActionChunk(header=actions.header(), observation_stamp_ns=stamp,
+        header = actions.header(stamp_ns=stamp_now_ns(self._clock))
+        actions.put(ActionChunk(header=header, observation_stamp_ns=stamp,
                                 action_names=output.action_names, target_stamps_ns=stamp + steps * period_ns,
-                                actions=np.ascontiguousarray(output.actions, dtype=np.float32)))  # fmt: skip
+                                actions=np.ascontiguousarray(output.actions, dtype=np.float32),
+                                timing=timing))  # fmt: skip
         self._check_usable(stamp + int(steps[-1]) * period_ns, len(steps), period_ns)
         observations = self._pubs["observations"]
         state_names = self.mapping.state
@@ -412,6 +444,7 @@ class PolicyService(Service):
                                      task=policy_input.task))  # fmt: skip
         self.chunks_published += 1
         self.chunks_in_generation += 1
+        return header.stamp_ns
 
     def _check_usable(self, last_step_ns: int, steps: int, period_ns: int) -> None:
         """A chunk whose last step is already past on the robot's clock (its newest state) can never be applied:
@@ -474,7 +507,7 @@ class PolicyService(Service):
                        "inferences that waited for the next frame set, by result")  # fmt: skip
         fresh.add(self.fresh_waits, result="arrived")
         fresh.add(self.fresh_timeouts, result="timeout")
-        return [chunks, requests, rejected, latency, unusable, fresh]
+        return [chunks, requests, rejected, latency, unusable, fresh, self.stages.metric()]
 
     def info(self) -> dict[str, Any]:
         """``GET /info``: the runner's description, latencies, the last rejection, the episode state."""

@@ -25,7 +25,7 @@ from vlacell.contracts.reference import ActionMapping, map_action
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.robot import modes, safety
 from vlacell.robot.backends.base import BackendError, BackendState, RobotBackend
-from vlacell.robot.executor import ActionExecutor
+from vlacell.robot.executor import ActionExecutor, Step
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +86,8 @@ class Tick:
     extra_reasons: tuple[str, ...]
     #: observation stamp (ns) of the policy chunk whose step was applied this tick; None outside chunk steps
     observation_stamp_ns: int | None = None
+    #: when the robot service received that chunk (ns, the cell's clock); None outside chunk steps or unknown
+    chunk_received_ns: int | None = None
 
 
 class ControlLoop:
@@ -140,10 +142,8 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self.ticks = 0
         self.chunk_ticks = 0  # ticks in chunk mode (policy in control)
-        self.starved_ticks = 0
-        self._step_observation_ns: int | None = (
-            None  # of those, ticks whose executor queue had no valid step (the arm ramps down)
-        )
+        self.starved_ticks = 0  # of those, ticks whose executor queue had no valid step (the arm ramps down)
+        self._step: Step | None = None  # the chunk step applied this tick
         self.last_tick_monotonic_ns = 0
         self.error: str | None = None
 
@@ -246,7 +246,7 @@ class ControlLoop:
         self._drain_mailbox()
         state = self.backend.read_state()
         now = state.stamp_ns
-        self._step_observation_ns = None
+        self._step = None
         request, extra = self._request(state, now)
         snapshot = safety.RobotSnapshot(
             tcp_position_m=state.tcp_position_m,
@@ -263,7 +263,9 @@ class ControlLoop:
         mode = ControlMode.ESTOP if self._safety.estop_reason else self._mode
         self.ticks += 1
         self.last_tick_monotonic_ns = self._clock.monotonic_ns()
-        self._on_tick(Tick(state, mode, result, extra, self._step_observation_ns))
+        step = self._step
+        self._on_tick(Tick(state, mode, result, extra, step.chunk_stamp_ns if step is not None else None,
+                           step.chunk_received_ns if step is not None else None))  # fmt: skip
         return state
 
     def _drain_mailbox(self) -> None:
@@ -371,7 +373,7 @@ class ControlLoop:
             if step is None:
                 self.starved_ticks += 1
                 return None, ()  # queue ran dry: the watchdog ramps the arm down until the next chunk
-            self._step_observation_ns = step.chunk_stamp_ns
+            self._step = step
             mapped = map_action(step.action, self._action_names, self.mapping)
             self._gripper_target = mapped.gripper_position_m
             return safety.Request(safety.Twist(mapped.linear_mps, mapped.angular_radps), mapped.gripper_position_m,

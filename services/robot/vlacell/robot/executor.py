@@ -51,11 +51,13 @@ WEIGHTS: dict[MergeStrategy, tuple[float, float]] = {
 
 @dataclass(frozen=True)
 class Step:
-    """One action step: its target time, its action vector and the observation stamp of its chunk."""
+    """One action step: its target time, its action vector, the observation stamp of its chunk and when that
+    chunk was received (ns, the caller's clock; None when the caller did not say)."""
 
     stamp_ns: int
     action: Action
     chunk_stamp_ns: int
+    chunk_received_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -88,8 +90,9 @@ class ActionExecutor:
         self.applied = 0
 
     def add_chunk(self, target_stamps_ns: np.ndarray[Any, Any], actions: np.ndarray[Any, Any], chunk_stamp_ns: int,
-                  now_ns: int) -> AddResult:  # fmt: skip
-        """Queue a chunk. ``target_stamps_ns`` int (T,) strictly increasing, ``actions`` (T, D).
+                  now_ns: int, received_ns: int | None = None) -> AddResult:  # fmt: skip
+        """Queue a chunk. ``target_stamps_ns`` int (T,) strictly increasing, ``actions`` (T, D); ``received_ns``
+        (when the chunk arrived) travels with its steps (:attr:`Step.chunk_received_ns`), merged ones included.
 
         Raises ``ValueError`` for mismatched shapes, non-increasing stamps or non-finite actions (the message
         model already guarantees these on the wire; this guards in-process callers).
@@ -127,7 +130,9 @@ class ActionExecutor:
                     used.add(i)
                     merged_count += 1
                     action = w_old * partner.action + w_new * action
-                new_steps.append(Step(stamp, np.asarray(action, dtype=np.float64), chunk_stamp_ns))
+                new_steps.append(
+                    Step(stamp, np.asarray(action, dtype=np.float64), chunk_stamp_ns, received_ns)
+                )
             self._steps = sorted(outside + new_steps, key=lambda s: s.stamp_ns)
             return AddResult(len(new_steps), merged_count, dropped, len(old) - len(used))
 

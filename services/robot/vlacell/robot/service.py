@@ -55,7 +55,7 @@ from vlacell.contracts.topics import (
 from vlacell.core.bus import Publisher
 from vlacell.core.clock import SYSTEM_CLOCK, Clock
 from vlacell.core.logs import RateLimitedLog
-from vlacell.core.metrics import Metric
+from vlacell.core.metrics import Histogram, Metric
 from vlacell.core.runtime import Check, Service, ServiceRuntime
 from vlacell.core.settings import ClockSource
 from vlacell.robot import safety
@@ -65,6 +65,15 @@ from vlacell.robot.executor import ActionExecutor
 from vlacell.robot.settings import RobotSettings
 
 log = logging.getLogger(__name__)
+
+
+def next_due_ns(due_ns: int | None, now_ns: int, period_ns: int) -> int:
+    """When a periodic stream of the twin (a camera, the scene) is next due, having just been sent at ``now_ns``
+    for its time ``due_ns`` (None: the first, or an out-of-schedule send): one period after ``due_ns``, so the
+    control ticks' grid (8 ms) does not stretch the period (``now + period`` made 33.3 ms into 40, 30 Hz into
+    25); one period after now when the stream fell a whole period behind (no burst to catch up)."""
+    nxt = (now_ns if due_ns is None else due_ns) + period_ns
+    return nxt if nxt > now_ns else now_ns + period_ns
 
 
 @runtime_checkable
@@ -163,6 +172,10 @@ class RobotService(Service):
         self._last_request_ns = 0
         self._last_chunk_seen = 0
         self.chunks_received = 0
+        #: the robot's stages of the latency chain (ms on the cell's clock): chunk published -> received (on
+        #: receipt), received -> its first step applied and capture -> first step applied (that tick)
+        self.stages = Histogram("vlacell_robot_stage_ms", "the robot's stages of the latency chain (ms)")
+        self._last_applied_observation_ns: int | None = None  # control thread: the chunk of the last step
         self.frames_published = 0
         self.episode_resets = 0
         self.stale_chunks = 0  # chunks refused because computed from frames older than the last scene reset
@@ -402,7 +415,21 @@ class RobotService(Service):
         self.chunks_refused[reason] = self.chunks_refused.get(reason, 0) + 1
         self._refuse_log.warning(f"refuse:{reason}", f"chunk refused: {detail}", reason=reason, **fields)
 
+    def _cell_now_ns(self) -> int | None:
+        """The cell's time now (ns), for stamping a chunk's arrival: the latest state's stamp, plus (when the twin
+        or robot runs in real time and nothing holds the time) the host time since that tick, at most a control
+        period. None before the first tick. Event loop."""
+        latest, loop = self.latest, self.loop
+        if latest is None or loop is None:
+            return None
+        stamp = latest.header.stamp_ns
+        if not self.settings.realtime or self.settings.lockstep:
+            return stamp  # the cell's time moves in ticks (or is held for the policy)
+        elapsed = self._host_clock.monotonic_ns() - loop.last_tick_monotonic_ns
+        return stamp + max(0, min(elapsed, round(self.backend.control_period_s * 1e9)))
+
     def _on_chunk(self, chunk: ActionChunk) -> None:
+        received_ns = self._cell_now_ns()
         if self.authority is not ControlAuthority.POLICY:
             self._refuse(
                 "teleop", "the operator has the arm (teleop authority); POST /authority gives it back"
@@ -436,12 +463,18 @@ class RobotService(Service):
             self._refuse("horizon", f"its first step lies over {self.settings.max_queue_horizon_s:g} s ahead")
             return
         result = self.executor.add_chunk(
-            chunk.target_stamps_ns[within], chunk.actions[within], chunk.observation_stamp_ns, now
+            chunk.target_stamps_ns[within],
+            chunk.actions[within],
+            chunk.observation_stamp_ns,
+            now,
+            received_ns=received_ns,
         )
         if not bool(within.all()):
             self._refuse("horizon", f"steps beyond {self.settings.max_queue_horizon_s:g} s dropped",
                          dropped=int((~within).sum()))  # fmt: skip
         self.chunks_received += 1
+        if received_ns is not None:
+            self.stages.observe((received_ns - chunk.header.stamp_ns) / 1e6, stage="chunk_to_received")
         if result.queued == 0:
             self.unusable_in_a_row += 1
             last_ms = (now - int(chunk.target_stamps_ns[-1])) / 1e6
@@ -587,10 +620,19 @@ class RobotService(Service):
             protective_stop=state.protective_stop,
             safety_reasons=tick.extra_reasons + result.reasons + self._shown_refusal(),
             applied_observation_stamp_ns=tick.observation_stamp_ns,
+            applied_chunk_received_ns=tick.chunk_received_ns,
             authority=self.authority,
         )
         pub.put(msg)
         self.latest = msg
+        observation_ns = tick.observation_stamp_ns
+        if observation_ns is not None and observation_ns != self._last_applied_observation_ns:
+            self._last_applied_observation_ns = observation_ns  # a chunk's first step applied this tick
+            self.stages.observe((state.stamp_ns - observation_ns) / 1e6, stage="capture_to_applied")
+            if tick.chunk_received_ns is not None:
+                self.stages.observe(
+                    (state.stamp_ns - tick.chunk_received_ns) / 1e6, stage="received_to_applied"
+                )
         now = state.stamp_ns
         rtf = self._rtf.add(now, self._host_clock.monotonic_ns())
         clock_pub = self._pubs.get("clock")
@@ -611,9 +653,10 @@ class RobotService(Service):
         or all of them with ``force`` (a twin holding its time re-sends them: a stream may drop a message, and a
         frame lost just before the hold would leave the policy without a fresh one)."""
         for name, cam_pub in self._camera_pubs.items():
-            if force or now >= self._next_camera_ns.get(name, 0):
+            due = self._next_camera_ns.get(name)
+            if force or due is None or now >= due:
                 rate = self.settings.camera_rates_hz.get(name, self.settings.camera_rate_hz)
-                self._next_camera_ns[name] = now + int(1e9 / rate)
+                self._next_camera_ns[name] = next_due_ns(None if force else due, now, round(1e9 / rate))
                 pixels = sim.render(name)
                 height, width = pixels.shape[:2]
                 cam_pub.put(CameraFrame(header=cam_pub.header(stamp_ns=now, frame_id=name), camera=name,
@@ -621,7 +664,10 @@ class RobotService(Service):
                                         pixels=pixels))  # fmt: skip
                 self.frames_published += 1
         if force or now >= self._next_scene_ns:
-            self._next_scene_ns = now + int(1e9 / self.settings.scene_rate_hz)
+            due = self._next_scene_ns or None
+            self._next_scene_ns = next_due_ns(
+                None if force else due, now, round(1e9 / self.settings.scene_rate_hz)
+            )
             scene_pub, task_pub = self._pubs["scene"], self._pubs["task"]
             scene_pub.put(SceneState(header=scene_pub.header(stamp_ns=now, frame_id="base"),
                                      objects=tuple(sim.scene_objects()),
@@ -749,4 +795,5 @@ class RobotService(Service):
             held_out,
             refused,
             lost,
+            self.stages.metric(),
         ]

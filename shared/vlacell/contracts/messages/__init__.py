@@ -11,6 +11,7 @@ from vlacell.contracts.messages.base import (
     NDArray,
     SchemaError,
     array,
+    check_version,
     lookup,
     register,
     registered,
@@ -28,7 +29,7 @@ from vlacell.contracts.messages.codec import (
 )
 from vlacell.contracts.messages.diag import Ping
 from vlacell.contracts.messages.episode import EpisodeEvent, EpisodeEventKind, Outcome
-from vlacell.contracts.messages.policy import ActionChunk, Observation
+from vlacell.contracts.messages.policy import ActionChunk, ChunkTiming, Observation
 from vlacell.contracts.messages.robot import (
     ChunkRequest,
     ControlAuthority,
@@ -48,6 +49,7 @@ __all__ = [
     "ArraySpec",
     "CameraFrame",
     "ChunkRequest",
+    "ChunkTiming",
     "ClockTick",
     "ControlAuthority",
     "ControlMode",
@@ -74,6 +76,7 @@ __all__ = [
     "TaskStatus",
     "TwistCommand",
     "array",
+    "check_version",
     "decode",
     "decode_as",
     "encode",

@@ -132,6 +132,10 @@ class Message(BaseModel):
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 0
+    #: older versions whose payloads validate unchanged as this one (the newer version only added fields with
+    #: defaults): readers of this version accept them, so recordings made before a bump stay readable; a
+    #: reader of an older version still refuses the newer one
+    READS_VERSIONS: ClassVar[frozenset[int]] = frozenset()
 
     header: Header
 
@@ -172,6 +176,8 @@ def register[M: type[Message]](cls: M) -> M:
     """
     if not cls.SCHEMA or cls.VERSION < 1:
         raise ValueError(f"{cls.__name__} must set SCHEMA and VERSION >= 1 before registering")
+    if any(not 1 <= v < cls.VERSION for v in cls.READS_VERSIONS):
+        raise ValueError(f"{cls.__name__}.READS_VERSIONS must name versions below {cls.VERSION}")
     existing = _REGISTRY.get(cls.SCHEMA)
     if existing is not None and existing is not cls:
         raise ValueError(f"schema {cls.SCHEMA!r} is already registered by {existing.__qualname__}")
@@ -187,11 +193,18 @@ def lookup(schema: str, version: int) -> type[Message]:
     cls = _REGISTRY.get(schema)
     if cls is None:
         raise SchemaError(f"unknown schema {schema!r} (known: {', '.join(sorted(_REGISTRY)) or 'none'})")
-    if version != cls.VERSION:
-        raise SchemaError(
-            f"incompatible schema version: {schema} v{version} received, this process reads v{cls.VERSION}"
-        )
+    check_version(cls, version)
     return cls
+
+
+def check_version(cls: type[Message], version: int) -> None:
+    """Whether a payload of ``cls.SCHEMA`` at ``version`` can be read as ``cls``: its own version or one of its
+    :attr:`Message.READS_VERSIONS`. Raises :class:`SchemaError` naming what this process reads."""
+    if version != cls.VERSION and version not in cls.READS_VERSIONS:
+        readable = ", ".join(f"v{v}" for v in sorted({cls.VERSION, *cls.READS_VERSIONS}))
+        raise SchemaError(
+            f"incompatible schema version: {cls.SCHEMA} v{version} received, this process reads {readable}"
+        )
 
 
 def registered() -> dict[str, type[Message]]:

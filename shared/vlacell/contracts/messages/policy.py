@@ -5,11 +5,37 @@ from __future__ import annotations
 from typing import Annotated, Self
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from vlacell.contracts.limits import MAX_CHUNK_HORIZON_NS, MAX_CHUNK_STEPS, MAX_STAMP_NS, MAX_VECTOR_DIMS
-from vlacell.contracts.messages.base import Message, array, register
+from vlacell.contracts.messages.base import Message, MessageConfig, array, register
 from vlacell.contracts.messages.camera import FrameSet
+
+
+class ChunkTiming(BaseModel):
+    """Where a chunk's time went inside the policy service: ns on its clock (the cell's), in chain order.
+
+    - ``frameset_stamp_ns``: the frame set's ``header.stamp_ns`` (when the camera service published it);
+    - ``request_ns``: when the robot's chunk request behind this inference arrived (None: no request, a retry);
+    - ``observation_ns``: when the observation was taken from the newest frame set and robot state (after any
+      wait for a fresh frame set);
+    - ``inference_start_ns`` / ``inference_end_ns``: the model's call (end includes a configured added latency).
+
+    The chunk's own ``header.stamp_ns`` is its publish time. Order: observation <= start <= end."""
+
+    model_config = MessageConfig.config
+
+    frameset_stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    request_ns: int | None = Field(default=None, ge=0, le=MAX_STAMP_NS)
+    observation_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    inference_start_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    inference_end_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+
+    @model_validator(mode="after")
+    def _check_order(self) -> Self:
+        if not self.observation_ns <= self.inference_start_ns <= self.inference_end_ns:
+            raise ValueError("timing must run observation <= inference start <= inference end")
+        return self
 
 
 @register
@@ -22,10 +48,13 @@ class ActionChunk(Message):
       increasing, none before the observation, the last at most ``MAX_CHUNK_HORIZON_NS`` (60 s) after it.
     - ``actions``: float32 ``(T, D)``, in the units named by ``action_names`` (``D`` entries); at most
       ``MAX_CHUNK_STEPS`` (1000) steps.
+    - ``timing``: the policy service's stamps for the latency chain (:class:`ChunkTiming`); None from a
+      producer that keeps none. Version 2 added it; v1 payloads read as v2 without it.
     """
 
     SCHEMA = "vlacell.policy.ActionChunk"
-    VERSION = 1
+    VERSION = 2
+    READS_VERSIONS = frozenset({1})
 
     observation_stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
     action_names: tuple[Annotated[str, Field(max_length=64)], ...] = Field(
@@ -33,6 +62,7 @@ class ActionChunk(Message):
     )
     target_stamps_ns: array(dtype="int64", shape=(None,))  # type: ignore[valid-type]
     actions: array(dtype="float32", shape=(None, None))  # type: ignore[valid-type]
+    timing: ChunkTiming | None = None
 
     @model_validator(mode="after")
     def _check_shapes(self) -> Self:

@@ -68,11 +68,16 @@ class RobotState(Message):
     motors this tick (never the raw request); ``safety_reasons`` says why it differs from the request (clamps,
     stops), empty when the request went through unchanged. ``applied_observation_stamp_ns``: in chunk mode, the
     stamp of the observation the applied action step was computed from (None otherwise), which ties every
-    motor command to the camera frames behind it. ``authority``: who may command the arm now.
+    motor command to the camera frames behind it; ``applied_chunk_received_ns``: when the robot service received
+    that step's chunk (ns, the cell's clock, to a control tick's resolution where the cell's time moves in
+    ticks), the chain's last stamp but one. ``authority``: who may command the arm now.
+
+    Version 3 added ``applied_chunk_received_ns``; v2 payloads (recordings made before) read as v3 without it.
     """
 
     SCHEMA = "vlacell.robot.RobotState"
-    VERSION = 2
+    VERSION = 3
+    READS_VERSIONS = frozenset({2})
 
     joint_positions_rad: Joints
     joint_velocities_radps: Joints
@@ -89,6 +94,7 @@ class RobotState(Message):
     protective_stop: bool = False
     safety_reasons: tuple[str, ...] = ()
     applied_observation_stamp_ns: int | None = Field(default=None, ge=0, le=MAX_STAMP_NS)
+    applied_chunk_received_ns: int | None = Field(default=None, ge=0, le=MAX_STAMP_NS)
     authority: ControlAuthority = ControlAuthority.POLICY
 
     @model_validator(mode="after")

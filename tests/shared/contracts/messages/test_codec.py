@@ -13,6 +13,7 @@ from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
     ChunkRequest,
+    ChunkTiming,
     ClockTick,
     ControlMode,
     DecodeError,
@@ -40,6 +41,7 @@ from vlacell.contracts.messages import (
     encode,
     encoding_of,
     parse_encoding,
+    register,
     registered,
 )
 from vlacell.contracts.messages.codec import MAGIC
@@ -84,6 +86,8 @@ def examples() -> list[Message]:
             applied_angular_radps=(0.0, 0.0, 0.0),
             applied_gripper_position_m=0.0,
             safety_reasons=("linear speed clamped to 0.25 m/s",),
+            applied_observation_stamp_ns=H.stamp_ns - 40,
+            applied_chunk_received_ns=H.stamp_ns - 9,
         ),
         PoseCommand(header=H, position_m=(0.5, 0.0, 0.3), orientation_xyzw=(0.0, 1.0, 0.0, 0.0)),
         JointCommand(header=H, positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0)),
@@ -129,6 +133,13 @@ def examples() -> list[Message]:
             action_names=("linear_x.vel", "gripper.pos"),
             target_stamps_ns=H.stamp_ns + np.arange(50, dtype=np.int64) * 33_333_333,
             actions=RNG.standard_normal((50, 2)).astype(np.float32),
+            timing=ChunkTiming(
+                frameset_stamp_ns=H.stamp_ns - 8,
+                request_ns=H.stamp_ns - 6,
+                observation_ns=H.stamp_ns - 5,
+                inference_start_ns=H.stamp_ns - 4,
+                inference_end_ns=H.stamp_ns - 1,
+            ),
         ),
         Observation(
             header=H,
@@ -299,4 +310,50 @@ def test_unknown_or_incompatible_schemas_raise_schema_error(encoding: str, reaso
 
 def test_encoding_names_schema_and_version() -> None:
     assert encoding_of(Ping) == "application/x-vlacell;vlacell.diag.Ping/1"
-    assert parse_encoding(encoding_of(RobotState)) == ("vlacell.robot.RobotState", 2)
+    assert parse_encoding(encoding_of(RobotState)) == ("vlacell.robot.RobotState", 3)
+
+
+@pytest.mark.parametrize(("cls", "old"), [(ActionChunk, 1), (RobotState, 2)])
+def test_a_bumped_schema_still_reads_the_version_before(cls: type[Message], old: int) -> None:
+    """A v1 chunk / v2 state (a recording made before the chain stamps) decodes, without the new field; a version
+    that was never compatible still does not."""
+    message = next(m for m in examples() if type(m) is cls)
+    new_field = "timing" if cls is ActionChunk else "applied_chunk_received_ns"
+    body = {k: v for k, v in message.__dict__.items() if k != new_field}
+    payload = encode(cls.model_construct(**body))  # what a producer of the old version wrote
+    assert new_field in type(message).model_fields and getattr(message, new_field) is not None  # the control
+    decoded = decode(payload, f"application/x-vlacell;{cls.SCHEMA}/{old}")
+    assert type(decoded) is cls and getattr(decoded, new_field) is None
+    assert decoded.header == message.header
+    with pytest.raises(
+        SchemaError, match=rf"{cls.SCHEMA} v{old - 1} received, this process reads v{old}, v{cls.VERSION}"
+    ):
+        decode(payload, f"application/x-vlacell;{cls.SCHEMA}/{old - 1}")
+    with pytest.raises(SchemaError, match=rf"v{cls.VERSION + 1} received"):
+        decode(payload, f"application/x-vlacell;{cls.SCHEMA}/{cls.VERSION + 1}")
+
+
+def test_an_older_version_is_validated_as_strictly() -> None:
+    """Reading v1 as v2 loosens nothing: a v1-labelled payload with a field no version has is refused."""
+    chunk = next(m for m in examples() if type(m) is ActionChunk)
+    doc_payload = encode(chunk)
+    prefix = struct.unpack_from("<4sI", doc_payload)
+    body = json.loads(doc_payload[8 : 8 + prefix[1]])
+    body["body"]["bogus_ns"] = 1
+    header = json.dumps(body).encode()
+    rest = doc_payload[8 + prefix[1] :]
+    pad = (-(8 + len(header))) % 8
+    old_pad = (-(8 + prefix[1])) % 8
+    forged = MAGIC + struct.pack("<I", len(header)) + header + bytes(pad) + rest[old_pad:]
+    with pytest.raises(DecodeError, match="bogus_ns"):
+        decode(forged, "application/x-vlacell;vlacell.policy.ActionChunk/1")
+
+
+def test_register_refuses_reads_versions_that_are_not_older() -> None:
+    class Later(Message):
+        SCHEMA = "vlacell.test.Later"
+        VERSION = 2
+        READS_VERSIONS = frozenset({2})
+
+    with pytest.raises(ValueError, match="below 2"):
+        register(Later)

@@ -12,6 +12,7 @@ from pydantic import ValidationError
 from vlacell.contracts.messages import (
     ActionChunk,
     CameraFrame,
+    ChunkTiming,
     ControlMode,
     FrameSet,
     Header,
@@ -161,6 +162,28 @@ def test_action_chunk_shapes_stamps_and_values(
 
     if error is None:
         assert make().actions.shape == (3, 2)
+    else:
+        with pytest.raises(ValidationError, match=error):
+            make()
+
+
+@pytest.mark.parametrize(
+    ("observation", "start", "end", "error"),
+    [
+        (10, 10, 10, None),  # an instant inference (the scripted expert's, on a coarse clock)
+        (10, 12, 20, None),
+        (10, 9, 20, "observation <= inference start <= inference end"),
+        (10, 12, 11, "observation <= inference start <= inference end"),
+        (-1, 12, 20, "greater than or equal to 0"),
+    ],
+)
+def test_chunk_timing_runs_in_chain_order(observation: int, start: int, end: int, error: str | None) -> None:
+    def make() -> ChunkTiming:
+        return ChunkTiming(frameset_stamp_ns=5, observation_ns=observation, inference_start_ns=start,
+                           inference_end_ns=end)  # fmt: skip
+
+    if error is None:
+        assert make().request_ns is None
     else:
         with pytest.raises(ValidationError, match=error):
             make()
