@@ -38,10 +38,13 @@ Two regimes, both with the same counts:
 - ``paced``: a fixed rate, 100 Hz for 64 B and 30 Hz for the observation, the rates the cell runs at. Every
   message then finds cold caches and a sleeping receiver; on small shared VMs that multiplies every step.
 
-All Zenoh sessions use ``BusSettings`` defaults apart from the loopback endpoints: shared memory is on, so
-Zenoh's ``transport_optimization`` carries payloads above its threshold (3 KiB by default) through a shared
-memory segment (one more copy on the sender, the receiver's ``to_bytes()`` copies out of it); the 64 B
-message goes over loopback TCP. The report records Zenoh's effective ``transport/shared_memory`` setting.
+``--no-shared-memory`` measures the other regime: every Zenoh session has shared memory off, so every payload
+goes over loopback TCP, as between hosts or containers (the spawned receivers read the choice from the
+environment). By default all Zenoh sessions use ``BusSettings`` defaults apart from the loopback endpoints:
+shared memory is on, so Zenoh's ``transport_optimization`` carries payloads above its threshold (3 KiB by
+default) through a shared memory segment (one more copy on the sender, the receiver's ``to_bytes()`` copies
+out of it); the 64 B message goes over loopback TCP. The report records Zenoh's effective
+``transport/shared_memory`` setting.
 
 Each message carries a tag in ``header.frame_id`` (the first byte of the raw payload): phase (``p`` probe,
 ``w`` warm-up, ``m`` measured, ``t`` throughput, ``e`` end of series), series number, and whether the
@@ -99,6 +102,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import orjson
 import zenoh
 
 from vlacell.contracts.messages import CameraFrame, FrameSet, Header, Message, Observation, Ping, PixelFormat
@@ -110,6 +114,19 @@ from vlacell.core.settings import BusSettings
 from vlacell.tools.buscheck import free_tcp_port
 
 HERE = Path(__file__).resolve().parent
+
+#: set by ``--no-shared-memory`` in the parent; the spawned receivers inherit the environment
+_SHM_ENV = "VLACELL_BENCH_BUS_SHARED_MEMORY"
+
+
+def _settings(**fields: Any) -> BusSettings:
+    """``BusSettings`` for every session of the run: loopback endpoints, no scouting, and shared memory as the
+    run's regime says (on by default; ``--no-shared-memory``: every payload over loopback TCP, as between
+    hosts or containers)."""
+    shared_memory = os.environ.get(_SHM_ENV, "1") != "0"
+    return BusSettings(multicast_scouting=False, shared_memory=shared_memory, **fields)
+
+
 DEFAULT_JSON = HERE / "results" / "bus.json"
 CELL = "bench"
 PUB_SERVICE = "bench-pub"
@@ -511,7 +528,7 @@ async def _bus_sub(
     result_q: MpQueue[Any],
     stop_ev: MpEvent,
 ) -> None:
-    bus = Bus(BusSettings(connect=(endpoint,), multicast_scouting=False), cell=cell, service=SUB_SERVICE)
+    bus = Bus(_settings(connect=(endpoint,)), cell=cell, service=SUB_SERVICE)
     await bus.open()
     tasks: list[asyncio.Task[None]] = []
     try:
@@ -570,7 +587,7 @@ async def _consume(sub: Subscription[Any], recorder: _Recorder) -> None:
 def _raw_sub_main(endpoint: str, base: str, result_q: MpQueue[Any], stop_ev: MpEvent) -> None:
     """Raw Zenoh receiver process: bytes only, stamped on callback entry and after ``to_bytes()``."""
     try:
-        session = zenoh.open(BusSettings(connect=(endpoint,), multicast_scouting=False).zenoh_config())
+        session = zenoh.open(_settings(connect=(endpoint,)).zenoh_config())
         try:
             ack_pub = session.declare_publisher(
                 f"{base}/ack", congestion_control=zenoh.CongestionControl.BLOCK, express=True
@@ -762,7 +779,7 @@ class _BusEndpoint:
         self._cell = f"{CELL}-{mode}"
         self._endpoint = f"tcp/{HOST}:{free_tcp_port()}"
         self._bus = Bus(
-            BusSettings(listen=(self._endpoint,), multicast_scouting=False),
+            _settings(listen=(self._endpoint,)),
             cell=self._cell,
             service=PUB_SERVICE,
         )
@@ -825,9 +842,7 @@ class _RawEndpoint:
         self._series = 0
 
     def __enter__(self) -> _RawEndpoint:
-        self._session = zenoh.open(
-            BusSettings(listen=(self._endpoint,), multicast_scouting=False).zenoh_config()
-        )
+        self._session = zenoh.open(_settings(listen=(self._endpoint,)).zenoh_config())
         try:
             self._session.declare_subscriber(f"{self._base}/ack", self._acks.on_raw)
             for case in CASES:
@@ -1046,22 +1061,20 @@ def _codec_parts(
             table_out.append([offset, blob.nbytes])
             offset += blob.nbytes
         doc_out = {"blobs": table_out, "body": body_out}
-        head_out = json.dumps(doc_out, separators=(",", ":"), allow_nan=False).encode()
+        head_out = orjson.dumps(doc_out)  # as the codec does
         pieces: list[bytes | memoryview] = [head_out, *blobs]
         parts["encode_walk_us"] = timed(lambda: wire_codec._dump(msg, []))
-        parts["encode_json_us"] = timed(
-            lambda: json.dumps(doc_out, separators=(",", ":"), allow_nan=False).encode()
-        )
+        parts["encode_json_us"] = timed(lambda: orjson.dumps(doc_out))
         parts["encode_join_us"] = timed(lambda: b"".join(pieces))
         buf = memoryview(payload).cast("B")
         prefix = wire_codec._PREFIX
         _, length = prefix.unpack_from(buf)
-        head = bytes(buf[prefix.size : prefix.size + length])
-        doc = json.loads(head)
+        head = buf[prefix.size : prefix.size + length]
+        doc = orjson.loads(head)
         section = wire_codec._align(prefix.size + length)
         table = [(section + offset, nbytes) for offset, nbytes in doc["blobs"]]
         body = wire_codec._load(doc["body"], buf, table)
-        parts["decode_json_us"] = timed(lambda: json.loads(head))
+        parts["decode_json_us"] = timed(lambda: orjson.loads(head))
         parts["decode_walk_us"] = timed(lambda: wire_codec._load(doc["body"], buf, table))
         parts["decode_validate_us"] = timed(lambda: cls.model_validate(body))
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
@@ -1218,8 +1231,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=True,
         help="in-process codec timings and the bridge hop, hot and paced (default on)",
     )
+    parser.add_argument(
+        "--shared-memory",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Zenoh shared memory between the processes (default on; off: every payload over loopback TCP)",
+    )
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON, help="where to write the raw figures")
     args = parser.parse_args(argv)
+    os.environ[_SHM_ENV] = "1" if args.shared_memory else "0"  # before any session or receiver starts
     rounds = args.rounds if args.rounds is not None else (1 if args.quick else 3)
     count = args.count if args.count is not None else (50 if args.quick else 300)
     stream_s = args.throughput_s if args.throughput_s is not None else (0.5 if args.quick else 1.5)
@@ -1245,9 +1265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "python": platform.python_version(),
             "versions": _versions(),
             "loadavg_at_start": list(os.getloadavg()),
-            "zenoh_shared_memory": json.loads(
-                BusSettings(multicast_scouting=False).zenoh_config().get_json("transport/shared_memory")
-            ),
+            "zenoh_shared_memory": json.loads(_settings().zenoh_config().get_json("transport/shared_memory")),
         },
         "settings": {"rounds": rounds, "count": count, "warmup": warmup, "throughput_s": stream_s},
         "clock": "time.monotonic_ns() in both processes; Observation carries it in header.stamp_ns",
@@ -1392,7 +1410,7 @@ BREAKDOWN_ROWS = (
     ("build message (pydantic construction)", "in-process", "build_us"),
     ("encode (codec total)", "in-process", "encode_us"),
     ("- of which field walk `_dump`", "in-process", "encode_walk_us"),
-    ("- of which `json.dumps` of the head", "in-process", "encode_json_us"),
+    ("- of which `orjson.dumps` of the head", "in-process", "encode_json_us"),
     ("- of which `b''.join` (copies the blobs)", "in-process", "encode_join_us"),
     ("`ZBytes(payload)`: Zenoh's copy of the put payload", "in-process", "zbytes_in_us"),
     ("sender: build, in the bus run (callback)", "bus run", "sender_build_us"),
@@ -1402,7 +1420,7 @@ BREAKDOWN_ROWS = (
     ("bus one way, at `_on_sample` entry (callback run)", "2 processes", "bus_entry_us"),
     ("`ZBytes.to_bytes()`: receiver's copy", "in-process", "zbytes_out_us"),
     ("decode (codec total, incl. validation)", "in-process", "decode_us"),
-    ("- of which `json.loads` of the head", "in-process", "decode_json_us"),
+    ("- of which `orjson.loads` of the head", "in-process", "decode_json_us"),
     ("- of which walk `_load` (array views)", "in-process", "decode_walk_us"),
     ("- of which `model_validate` (pydantic + validators)", "in-process", "decode_validate_us"),
     ("`to_bytes()` + decode together (the bus's receive work)", "in-process", "receive_us"),
@@ -1429,7 +1447,7 @@ def _render(report: dict[str, Any]) -> str:
         f"- machine: {machine['platform']}, {machine['cpu']}, os.cpu_count()={machine['cpu_count']}, "
         f"load average at start {' / '.join(f'{x:.2f}' for x in machine['loadavg_at_start'])}",
         f"- python {machine['python']}; " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()),
-        f"- Zenoh `transport/shared_memory` (BusSettings defaults): `{json.dumps(machine['zenoh_shared_memory'])}`",
+        f"- Zenoh `transport/shared_memory` (this run): `{json.dumps(machine['zenoh_shared_memory'])}`",
         f"- settings: rounds={settings['rounds']}, count={settings['count']} (+{settings['warmup']} warm-up) "
         "per series (transport x payload x regime), streaming "
         f"{settings['throughput_s']:.1f} s per payload, receiver mode and round",

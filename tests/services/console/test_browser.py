@@ -353,8 +353,11 @@ def test_start_and_stop_buttons_record_a_teleop_episode_that_downloads(
     page.wait_for_selector("#episode-running:not([hidden])")
     episode_id = page.inner_text("#episode-id")
     assert episode_id.startswith("ep-")
-    page.wait_for_timeout(500)
-    drive(page, "w", 0.8)
+    page.keyboard.down("w")  # drive forward from when the twin's reset for the episode lets the twist through
+    robot.wait("applying the teleop twist after the episode's reset",
+               lambda s: float(np.linalg.norm(s["applied_linear_mps"])) > 0.01)  # fmt: skip
+    page.wait_for_timeout(800)
+    page.keyboard.up("w")
     page.keyboard.press(" ")  # close the gripper
     page.wait_for_timeout(700)
     page.click("#stop-success")

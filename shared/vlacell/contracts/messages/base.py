@@ -29,6 +29,10 @@ WIRE_DTYPES: frozenset[str] = frozenset(
 #: the same as little-endian numpy dtypes, by name (dtype.name is slow on the hot path: compare dtypes)
 WIRE_NUMPY_DTYPES: dict[str, np.dtype[Any]] = {name: np.dtype(name).newbyteorder("<") for name in WIRE_DTYPES}
 _WIRE_SET = frozenset(WIRE_NUMPY_DTYPES.values())
+#: every byte order of every wire dtype -> its name (a dict lookup; ``dtype.name`` costs microseconds per call)
+WIRE_NAME_OF: dict[np.dtype[Any], str] = {
+    np.dtype(name).newbyteorder(order): name for name in WIRE_DTYPES for order in ("<", ">", "=", "|")
+}
 
 
 class SchemaError(ValueError):
@@ -51,7 +55,7 @@ def _to_ndarray(value: Any) -> np.ndarray[Any, Any]:
     """Accept a numpy array only (lists would hide dtype mistakes); make it read-only."""
     if not isinstance(value, np.ndarray):
         raise ValueError(f"expected a numpy.ndarray, got {type(value).__name__}")
-    if value.dtype.name not in WIRE_DTYPES:
+    if value.dtype not in WIRE_NAME_OF:
         raise ValueError(
             f"dtype {value.dtype.name} cannot travel on the wire (allowed: {sorted(WIRE_DTYPES)})"
         )

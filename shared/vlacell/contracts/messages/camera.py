@@ -5,10 +5,13 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated, Self
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from vlacell.contracts.limits import MAX_CAMERAS, MAX_IMAGE_SIDE_PX
 from vlacell.contracts.messages.base import Message, NDArray, register
+
+_UINT8 = np.dtype(np.uint8)
 
 
 class PixelFormat(StrEnum):
@@ -42,7 +45,7 @@ class CameraFrame(Message):
             if self.pixels is None or self.jpeg is not None:
                 raise ValueError("rgb8 frames carry `pixels` and no `jpeg`")
             want = (self.height_px, self.width_px, 3)
-            if self.pixels.dtype.name != "uint8" or self.pixels.shape != want:
+            if self.pixels.dtype != _UINT8 or self.pixels.shape != want:
                 raise ValueError(
                     f"rgb8 pixels must be uint8 {want}, got {self.pixels.dtype} {self.pixels.shape}"
                 )

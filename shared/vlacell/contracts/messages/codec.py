@@ -12,27 +12,37 @@ Array fields appear in the body as ``{"$blob": i, "dtype": "uint8", "shape": [25
 fields as ``{"$bytes": i}``; ``i`` indexes ``blobs``, whose offsets count from the start of the blob section.
 Decoding views arrays straight out of the received buffer (no copy) and makes them read-only.
 
+Lifetime of those views: each decoded array's ``base`` chain ends at the payload object, so the buffer lives
+as long as any array viewing it, whatever happens to the message or the caller's reference (no view can
+outlive its memory). The bus hands :func:`decode` immutable ``bytes``, so the views never change under their
+reader. A caller that decodes a ``bytearray`` (or a writable memoryview) must not modify it while arrays
+decoded from it are in use; copy the array (``np.array(view)``) to keep a value past such a change.
+
 The schema name and version travel in the Zenoh encoding: ``application/x-vlacell;<schema>/<version>``.
 :func:`decode` checks it before touching the payload. Pure functions, thread-safe.
 
 Bounds (:mod:`vlacell.contracts.limits`), each a :class:`DecodeError`: the body nests at most ``MAX_NESTING``
-(32) levels, carries at most ``MAX_BLOBS`` (256) blobs, and every integer fits int64; the models then bound
-their own fields (stamps below 2**62, chunk length and horizon, image sizes, speeds).
+(32) levels, carries at most ``MAX_BLOBS`` (256) blobs, and every integer fits int64 (an integral number past
+it is refused also when the JSON parser read it as a float, as orjson does beyond 64 bits); NaN and Infinity
+never parse and never encode; the models then bound their own fields (stamps below 2**62, chunk length and
+horizon, image sizes, speeds).
+
+The JSON body is read and written by orjson: read straight out of the received buffer, no copy.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 from enum import Enum
 from typing import Any
 
 import numpy as np
+import orjson
 from pydantic import BaseModel, ValidationError
 
 from vlacell.contracts.limits import MAX_BLOBS, MAX_NESTING
-from vlacell.contracts.messages.base import WIRE_NUMPY_DTYPES, Message, SchemaError, lookup
+from vlacell.contracts.messages.base import WIRE_NAME_OF, WIRE_NUMPY_DTYPES, Message, SchemaError, lookup
 
 MAGIC = b"VLC\x01"
 MIME = "application/x-vlacell"
@@ -63,30 +73,41 @@ def parse_encoding(encoding: str) -> tuple[str, int]:
     return name, int(version)
 
 
-_SCALARS = (int, float, str, bool, type(None))
+#: scalars a body holds as they are (floats are checked for finiteness on the way: a NaN never goes out)
+_PLAIN = (int, str, bool, type(None))
 
 
 def _dump(value: Any, blobs: list[memoryview]) -> Any:
     """JSON-able body of ``value``; arrays and bytes are appended to ``blobs`` and replaced by descriptors.
 
-    Hot path (every publish): dispatches on the exact type first; a model's ``__dict__`` holds its fields.
+    Hot path (every publish): dispatches on the exact type first, and takes a model's or a sequence's plain
+    scalars inline (one call per container, not per field); a model's ``__dict__`` holds its fields. Raises
+    ``ValueError`` for a non-finite float (the models refuse them; this catches one built without validation).
     """
     kind = type(value)
-    if kind in _SCALARS:
+    if kind in _PLAIN:
+        return value
+    if kind is float:
+        if not math.isfinite(value):
+            raise ValueError(f"{value} cannot travel: the wire carries finite floats only")
         return value
     if isinstance(value, BaseModel):
-        return {name: _dump(field, blobs) for name, field in value.__dict__.items()}
+        return {k: v if type(v) in _PLAIN else _dump(v, blobs) for k, v in value.__dict__.items()}
     if kind is np.ndarray:
         arr = np.ascontiguousarray(value)
         blobs.append(memoryview(arr).cast("B") if arr.size else memoryview(b""))
-        return {"$blob": len(blobs) - 1, "dtype": arr.dtype.name, "shape": list(arr.shape)}
+        return {
+            "$blob": len(blobs) - 1,
+            "dtype": WIRE_NAME_OF.get(arr.dtype) or arr.dtype.name,
+            "shape": list(arr.shape),
+        }
     if kind is tuple or kind is list:
-        return [_dump(v, blobs) for v in value]
+        return [v if type(v) in _PLAIN else _dump(v, blobs) for v in value]
     if kind is bytes or kind is bytearray or kind is memoryview:
         blobs.append(memoryview(value).cast("B"))
         return {"$bytes": len(blobs) - 1}
     if isinstance(value, Enum):
-        return value.value
+        return _dump(value.value, blobs)
     if kind is dict:
         return {str(k): _dump(v, blobs) for k, v in value.items()}
     return value
@@ -106,7 +127,10 @@ def encode(message: Message) -> bytes:
         offset = _align(offset)
         table.append([offset, blob.nbytes])
         offset += blob.nbytes
-    header = json.dumps({"blobs": table, "body": body}, separators=(",", ":"), allow_nan=False).encode()
+    try:
+        header = orjson.dumps({"blobs": table, "body": body})
+    except orjson.JSONEncodeError as exc:  # an integer beyond 64 bits, a type JSON has no form for
+        raise TypeError(f"cannot encode {message.SCHEMA}: {exc}") from exc
     head_len = _PREFIX.size + len(header)
     parts: list[bytes | memoryview] = [_PREFIX.pack(MAGIC, len(header)), header]
     cursor = -(_align(head_len) - head_len)  # padding before the blob section, as a negative offset
@@ -119,30 +143,70 @@ def encode(message: Message) -> bytes:
 
 
 def _load(value: Any, buf: memoryview, table: list[tuple[int, int]], depth: int = 0) -> Any:
-    if depth > MAX_NESTING:
-        raise DecodeError(f"JSON body nests deeper than {MAX_NESTING} levels")
-    if isinstance(value, dict):
+    """The body with blob descriptors replaced by arrays / bytes; checks nesting and the int64 range.
+
+    Hot path (every message received): one call per JSON object or array, whose scalars are checked inline
+    (JSON gives exact types: str, bool, None, int, float, dict, list).
+    """
+    kind = type(value)
+    if kind is dict:
+        if depth > MAX_NESTING:
+            raise DecodeError(f"JSON body nests deeper than {MAX_NESTING} levels")
         if "$blob" in value:
-            offset, nbytes = _blob(value["$blob"], table)
-            dt = WIRE_NUMPY_DTYPES.get(value.get("dtype"))  # type: ignore[arg-type]
-            shape = value.get("shape")
-            if dt is None or not isinstance(shape, list) or not all(type(n) is int and n >= 0 for n in shape):
-                raise DecodeError(f"bad array descriptor {value!r}")
-            count = math.prod(shape)
-            if count * dt.itemsize != nbytes:
-                raise DecodeError(f"array descriptor {shape} x {dt.name} does not match its {nbytes} bytes")
-            arr = np.frombuffer(buf, dtype=dt, count=count, offset=offset).reshape(shape)
-            arr.flags.writeable = False
-            return arr
+            return _array(value, buf, table)
         if "$bytes" in value:
             offset, nbytes = _blob(value["$bytes"], table)
             return bytes(buf[offset : offset + nbytes])
-        return {k: _load(v, buf, table, depth + 1) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_load(v, buf, table, depth + 1) for v in value]
-    if type(value) is int and not -MAX_INT <= value <= MAX_INT:
-        raise DecodeError(f"integer {str(value)[:20]}... is outside the int64 range")
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            t = type(item)
+            if t is dict or t is list:
+                item = _load(item, buf, table, depth + 1)
+            elif (t is int or t is float) and not -MAX_INT <= item <= MAX_INT:
+                _out_of_range(item)
+            out[key] = item
+        return out
+    if kind is list:
+        if depth > MAX_NESTING:
+            raise DecodeError(f"JSON body nests deeper than {MAX_NESTING} levels")
+        items: list[Any] = []
+        for item in value:
+            t = type(item)
+            if t is dict or t is list:
+                item = _load(item, buf, table, depth + 1)
+            elif (t is int or t is float) and not -MAX_INT <= item <= MAX_INT:
+                _out_of_range(item)
+            items.append(item)
+        return items
+    if (kind is int or kind is float) and not -MAX_INT <= value <= MAX_INT:
+        _out_of_range(value)
     return value
+
+
+def _out_of_range(number: float) -> None:
+    """Raise for an integer past int64; a float that large is refused only when integral, since the JSON
+    parser reads an integer past 64 bits as a float (a big non-integral float is an ordinary value)."""
+    if type(number) is int:
+        raise DecodeError(f"integer {str(number)[:20]}... is outside the int64 range")
+    if number.is_integer():
+        raise DecodeError(f"number {number:.3g} is outside the int64 range")
+
+
+def _array(value: dict[str, Any], buf: memoryview, table: list[tuple[int, int]]) -> np.ndarray[Any, Any]:
+    """A read-only view of the blob a ``{"$blob": i, "dtype": ..., "shape": [...]}`` descriptor names, checked
+    against its byte count. Raises :class:`DecodeError` for a bad descriptor."""
+    offset, nbytes = _blob(value["$blob"], table)
+    name = value.get("dtype")
+    dt = WIRE_NUMPY_DTYPES.get(name) if type(name) is str else None  # a list would not even hash
+    shape = value.get("shape")
+    if dt is None or type(shape) is not list or not all(type(n) is int and n >= 0 for n in shape):
+        raise DecodeError(f"bad array descriptor {value!r}")
+    count = math.prod(shape)
+    if count * dt.itemsize != nbytes:
+        raise DecodeError(f"array descriptor {shape} x {dt.name} does not match its {nbytes} bytes")
+    arr = np.frombuffer(buf, dtype=dt, count=count, offset=offset).reshape(shape)
+    arr.flags.writeable = False
+    return arr
 
 
 def _blob(index: Any, table: list[tuple[int, int]]) -> tuple[int, int]:
@@ -162,10 +226,8 @@ def decode_as[M: Message](cls: type[M], payload: bytes | bytearray | memoryview)
     if _PREFIX.size + length > buf.nbytes:
         raise DecodeError(f"JSON body of {length} bytes runs past the {buf.nbytes}-byte payload")
     try:
-        doc = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + length]))
-    except RecursionError as exc:  # a body nested thousands deep
-        raise DecodeError("JSON body nests too deep to read") from exc
-    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of thousands of digits
+        doc = orjson.loads(buf[_PREFIX.size : _PREFIX.size + length])  # straight from the buffer: no copy
+    except orjson.JSONDecodeError as exc:  # bad JSON or UTF-8, NaN / Infinity, nesting past 1024 levels
         raise DecodeError(f"JSON body unreadable: {str(exc)[:200]}") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("blobs"), list) or "body" not in doc:
         raise DecodeError("JSON body lacks 'blobs' and 'body'")
@@ -198,7 +260,7 @@ def peek_header(payload: bytes | bytearray | memoryview) -> tuple[str, int, int]
     if magic != MAGIC or _PREFIX.size + length > buf.nbytes:
         raise DecodeError("not a vlacell payload (bad magic or body length)")
     try:
-        doc = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + length]))
+        doc = orjson.loads(buf[_PREFIX.size : _PREFIX.size + length])
         header = doc["body"]["header"]
         source, seq, stamp = header["source"], header["seq"], header["stamp_ns"]
     except (ValueError, KeyError, TypeError, RecursionError) as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import struct
 from typing import Any
@@ -183,6 +184,47 @@ def test_decoded_arrays_are_read_only_views() -> None:
         back.pixels[0, 0, 0] = 1
 
 
+def test_decoded_arrays_share_the_received_buffer_and_keep_it_alive() -> None:
+    """Zero-copy decode: the pixels are a view of the payload's bytes (no copy), and the view holds the buffer:
+    with the message and every other reference to the payload gone, the array still reads the right values,
+    because its ``base`` chain ends at the payload (the codec's lifetime rule)."""
+    frame = rgb()
+    assert frame.pixels is not None
+    payload = encode(frame)
+    back = decode_as(CameraFrame, payload)
+    assert back.pixels is not None
+    whole = np.frombuffer(payload, dtype=np.uint8)
+    assert np.shares_memory(back.pixels, whole), "decoded pixels must be a view of the received bytes"
+    assert not np.shares_memory(frame.pixels, whole)  # the control: the sender's array is not in the payload
+    assert not back.pixels.flags.writeable
+    owner: object = back.pixels
+    while isinstance(owner, np.ndarray | memoryview):
+        owner = owner.base if isinstance(owner, np.ndarray) else owner.obj
+    assert owner is payload, f"the view's base chain ends at {type(owner).__name__}, not the payload"
+    pixels = back.pixels
+    del back, payload, whole, owner
+    gc.collect()
+    junk = [encode(frame) for _ in range(8)]  # reuse freed memory, if any was freed under the view
+    assert np.array_equal(pixels, frame.pixels), "the view outlives the message and the caller's payload"
+    assert len(junk) == 8
+
+
+def test_a_mutable_payload_is_viewed_not_copied() -> None:
+    """The documented caveat: arrays decoded from a bytearray see later changes to it (they are views)."""
+    frame = rgb()
+    assert frame.pixels is not None
+    buffer = bytearray(encode(frame))
+    back = decode_as(CameraFrame, buffer)
+    assert back.pixels is not None and np.array_equal(back.pixels, frame.pixels)
+    first = int(back.pixels.flat[0])
+    offset = (
+        back.pixels.__array_interface__["data"][0]
+        - np.frombuffer(buffer, np.uint8).__array_interface__["data"][0]
+    )
+    buffer[offset] = (first + 1) % 256
+    assert int(back.pixels.flat[0]) == (first + 1) % 256
+
+
 def test_blobs_are_8_byte_aligned() -> None:
     chunk = next(m for m in examples() if isinstance(m, ActionChunk))
     payload = encode(chunk)
@@ -269,6 +311,26 @@ MALFORMED: list[tuple[str, bytes, str]] = [
         ),
         "failed validation",
     ),
+    (
+        "dtype that is not a name",
+        _frame(
+            {"blobs": [[0, 8]], "body": {"payload": {"$blob": 0, "dtype": ["uint8"], "shape": [8]}}}, b"x" * 8
+        ),
+        "bad array descriptor",
+    ),
+    ("integer past 64 bits", _frame({"blobs": [], "body": {"x": 2**70}}), "outside the int64 range"),
+    (
+        "integer between int64 and uint64",
+        _frame({"blobs": [], "body": {"x": 2**63 + 5}}),
+        "outside the int64",
+    ),
+    (
+        "integer written as a huge float",
+        _frame({"blobs": [], "body": {"x": 1e300}}),
+        "outside the int64 range",
+    ),
+    ("infinity literal", MAGIC + struct.pack("<I", 31) + b'{"blobs":[],"body":{"x":1e999}}', "unreadable"),
+    ("NaN literal", MAGIC + struct.pack("<I", 29) + b'{"blobs":[],"body":{"x":NaN}}', "unreadable"),
     (
         "nan smuggled in json",
         _frame(
@@ -357,3 +419,23 @@ def test_register_refuses_reads_versions_that_are_not_older() -> None:
 
     with pytest.raises(ValueError, match="below 2"):
         register(Later)
+
+
+def test_a_non_finite_float_never_encodes() -> None:
+    """The models refuse NaN; one built without validation is refused by the encoder (never sent as null)."""
+    good = TwistCommand(header=H, linear_mps=(0.1, 0.0, 0.0), angular_radps=(0.0, 0.0, 0.0))
+    assert decode_as(TwistCommand, encode(good)) == good  # the control
+    for bad in (float("nan"), float("inf")):
+        forged = TwistCommand.model_construct(
+            header=H, linear_mps=(bad, 0.0, 0.0), angular_radps=(0.0, 0.0, 0.0)
+        )
+        with pytest.raises(ValueError, match="finite floats only"):
+            encode(forged)
+
+
+def test_an_integer_past_64_bits_never_encodes() -> None:
+    forged = Ping.model_construct(
+        header=H, sent_monotonic_ns=2**64, payload=np.zeros(1, np.uint8), checksum=0
+    )
+    with pytest.raises(TypeError, match="64-bit"):
+        encode(forged)

@@ -353,6 +353,9 @@ class LeRobotRunner(PolicyRunner):
 
         frame = self.active_mapping.frame(observation)
         self._fit_sizes(frame)
+        for key, value in frame.items():  # the bus decodes read-only views; torch.from_numpy wants writable
+            if isinstance(value, np.ndarray) and not value.flags.writeable:  # arrays (a copy: tens of us)
+                frame[key] = value.copy()
         started = time.perf_counter()
         device = torch.device(self._device)
         amp = self._device == "cuda" and self._cfg.use_amp
