@@ -14,8 +14,8 @@ The table shows, per message and step, the median over rounds of each round's me
 baseline / this tree. Both codecs' payloads are checked to decode to equal messages first.
 
 Messages: the 64 B ``Ping`` and the 3 x 256x256x3 uint8 + 7 float32 ``Observation`` of ``benchmarks/bus.py``
-(its ``grpc_baseline`` arrays), a 50 x 7 ``ActionChunk`` and a ``RobotState``. Single-threaded; prints
-Markdown to stdout and exits 0, or 1 if the baseline cannot be loaded.
+(its ``grpc_baseline`` arrays), a 50 x 7 ``ActionChunk`` and the test harness's ``RobotState`` sample.
+Single-threaded; prints Markdown to stdout and exits 0, or 1 if the baseline cannot be loaded.
 """
 
 from __future__ import annotations
@@ -38,17 +38,16 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path[:0] = [str(HERE), str(HERE.parent)]  # the bus benchmark's payloads; the test harness's samples
 
 import bus  # noqa: E402  (the bus benchmark's messages, so the two benchmarks measure the same payloads)
 
+from tests.harness.samples import robot_state  # noqa: E402
 from vlacell.contracts.messages import (  # noqa: E402
     ActionChunk,
-    ControlMode,
     Header,
     Message,
     Ping,
-    RobotState,
 )
 from vlacell.contracts.messages import codec as current  # noqa: E402
 
@@ -81,24 +80,11 @@ def _messages() -> dict[str, Message]:
         target_stamps_ns=header.stamp_ns + np.arange(horizon, dtype=np.int64) * 33_333_333,
         actions=np.random.default_rng(0).uniform(-1, 1, (horizon, 7)).astype(np.float32),
     )
-    state = RobotState(
-        header=header,
-        joint_positions_rad=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
-        joint_velocities_radps=(0.0,) * 6,
-        tcp_position_m=(0.4, -0.1, 0.3),
-        tcp_orientation_xyzw=(0.0, 1.0, 0.0, 0.0),
-        tcp_linear_mps=(0.01, 0.0, -0.02),
-        tcp_angular_radps=(0.0, 0.0, 0.0),
-        gripper_position_m=0.025,
-        mode=ControlMode.TWIST,
-        applied_linear_mps=(0.01, 0.0, -0.02),
-        applied_angular_radps=(0.0, 0.0, 0.0),
-    )
     return {
         "Ping 64 B": Ping(
             header=header, sent_monotonic_ns=1, payload=ping_payload, checksum=zlib.crc32(ping_payload)
         ),
-        "RobotState": state,
+        "RobotState": robot_state(),
         "ActionChunk 50x7": chunk,
         "Observation 590 KB": bus._build("observation", grpc.camera_payload(), header),
     }

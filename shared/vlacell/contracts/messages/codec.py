@@ -146,7 +146,8 @@ def _load(value: Any, buf: memoryview, table: list[tuple[int, int]], depth: int 
     """The body with blob descriptors replaced by arrays / bytes; checks nesting and the int64 range.
 
     Hot path (every message received): one call per JSON object or array, whose scalars are checked inline
-    (JSON gives exact types: str, bool, None, int, float, dict, list).
+    (JSON gives exact types: str, bool, None, int, float, dict, list). The object and array loops are written
+    out twice on purpose: a shared helper measured 6-18 % slower decodes (``benchmarks/codec.py``).
     """
     kind = type(value)
     if kind is dict:
