@@ -272,7 +272,7 @@ ROBOT_STATE: Topic[RobotState] = Topic(
     CONTROL_STREAM,
     "measured joints, TCP pose, gripper, mode and safety status at the control rate",
     publishers=_who("robot", "replay"),
-    subscribers=_who("policy", "console", "teleop"),
+    subscribers=_who("policy", "console", "teleop", "eval"),
 )
 ROBOT_TWIST: Topic[TwistCommand] = Topic(
     "robot.twist",

@@ -50,3 +50,24 @@ def test_the_chart_takes_points_whose_interval_ends_round_past_the_value(tmp_pat
     full["placed"]["ci95"][1] = 100.0 - 1e-13  # a hair below the value 100
     plot([zero, full], "edges", tmp_path / "edges.png")
     assert (tmp_path / "edges.png").is_file()
+
+
+def test_a_point_carries_how_near_the_trials_came_and_the_chart_plots_it_below(tmp_path: Path) -> None:
+    rows: list[dict[str, Any]] = [
+        {"picked": False, "placed": False, "approach_m": 0.12},
+        {"picked": False, "placed": False, "approach_m": 0.02, "closed_at_m": 0.025},
+        {"picked": True, "placed": False, "approach_m": 0.005, "closed_at_m": 0.005},
+        {"error": "TimeoutError", "approach_m": 0.0},
+    ]
+    p = point(7000, rows)
+    assert p["approach"]["measured"] == 3 and p["approach"]["approach_cm"]["median"] == 2.0
+    assert p["approach"]["closed_near"]["k"] == 2
+    plain = tmp_path / "plain.png"
+    plot([point(1000, [{"picked": False}])], "no approach", plain)
+    both = tmp_path / "both.png"
+    plot([point(3000, rows[:1]), p], "with approach", both)
+    import matplotlib.image
+
+    assert matplotlib.image.imread(both).shape[0] > 1.4 * matplotlib.image.imread(plain).shape[0], (
+        "a second panel"
+    )

@@ -73,6 +73,10 @@ def test_the_scripted_expert_passes_the_smoke_suite(scripted: Path) -> None:
     ).read_text()
     taken = next(r for r in result if r["test"] == "T6")["taken"]
     assert taken in ("green", "gray"), "T6 records which cube was taken"
+    picked = [r for r in result if r["picked"]]
+    assert picked and all(r["approach_m"] <= 0.01 and r["closed_at_m"] <= 0.01 for r in picked), [
+        (r["key"], r["approach_m"], r["closed_at_m"]) for r in result
+    ]  # the expert closes the gripper on the cube's centre: how near, measured from robot.state and sim.scene
     for r in result:  # every trial recorded, every recording readable, with the trial's scene in it
         episode = open_episode(Path(r["mcap"]))
         assert episode.scan.sound
@@ -115,6 +119,9 @@ def test_random_actions_fail_and_an_interrupted_run_resumes(tmp_path: Path) -> N
     assert len(final) == 4 and {r["key"] for r in kept} <= {r["key"] for r in final}
     assert len({r["key"] for r in final}) == 4, "no trial ran twice"
     assert sum(r["placed"] for r in final) == 0, [(r["key"], r["placed"]) for r in final]
+    approach = sorted(r["approach_m"] for r in final)
+    # random actions do not home in on the cube (the expert comes within 1 cm)
+    assert approach[len(approach) // 2] > 0.02, approach
 
 
 def cpu_seconds(pid: int) -> float:

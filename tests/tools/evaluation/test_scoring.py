@@ -8,10 +8,19 @@ from typing import Any
 
 import pytest
 
-from vlacell.contracts.messages import Header, ObjectPose, SceneState, TaskStatus
+from tests.harness import samples
+from vlacell.contracts.messages import Header, ObjectPose, RobotState, SceneState, TaskStatus
 from vlacell.tools.evaluation.plan import Score, Trial, load_suite
 from vlacell.tools.evaluation.report import build, markdown, write_report
-from vlacell.tools.evaluation.scoring import MIN_HOLD_S, Rate, TrialScore, TrialWatch, rates, wilson
+from vlacell.tools.evaluation.scoring import (
+    MIN_HOLD_S,
+    Rate,
+    TrialScore,
+    TrialWatch,
+    approach_summary,
+    rates,
+    wilson,
+)
 
 T0 = 1_700_000_000_000_000_000
 S = 1_000_000_000
@@ -192,3 +201,87 @@ def test_the_report_holds_the_papers_layout_and_the_reference_figures(tmp_path: 
 
     image = matplotlib.image.imread(paths[2])
     assert image.shape[0] > 300 and image.shape[1] > 600
+
+
+def robot_at(at_s: float, xyz: tuple[float, float, float], opening_m: float = 0.025) -> RobotState:
+    state = samples.robot_state(stamp_ns=T0 + round(at_s * S))
+    return state.model_copy(update={"tcp_position_m": xyz, "gripper_position_m": opening_m})
+
+
+def cubes_at(at_s: float, cubes: dict[str, tuple[float, float, float]]) -> SceneState:
+    objects = tuple(
+        ObjectPose(
+            name=f"cube_{c}", kind="cube", color=c, position_m=p, orientation_xyzw=(0.0, 0.0, 0.0, 1.0)
+        )
+        for c, p in cubes.items()
+    )
+    return SceneState(header=Header(stamp_ns=T0 + round(at_s * S), seq=0, source="robot"), objects=objects)
+
+
+def test_the_approach_is_the_closest_horizontal_tcp_distance_to_the_named_cube_and_where_the_gripper_closed() -> (
+    None
+):
+    t1 = trial("T1")
+    assert t1.target == "green"
+    watch = TrialWatch(t1, T0)
+    watch.robot(robot_at(0.1, (0.5, 0.0, 0.02)))  # before any scene: nothing to measure against
+    assert watch.result().approach_m is None
+    watch.scene(cubes_at(0.2, {"green": (0.5, 0.0, 0.02), "red": (0.3, 0.0, 0.02)}))
+    watch.robot(robot_at(-1.0, (0.5, 0.0, 0.02)))  # before the trial started: ignored
+    watch.robot(robot_at(0.5, (0.3, 0.0, 0.2)))  # right over the other cube: 20 cm from the named one
+    assert watch.result().approach_m == pytest.approx(0.2) and watch.result().closed_at_m is None
+    watch.robot(robot_at(1.0, (0.48, 0.0, 0.05)))
+    watch.robot(robot_at(1.5, (0.47, 0.04, 0.03), opening_m=0.01))  # closed 5 cm off, 1 cm above the centre
+    watch.robot(robot_at(1.6, (0.5, 0.03, 0.03), opening_m=0.005))  # closed 3 cm off: the closest closed
+    watch.robot(robot_at(2.0, (0.49, 0.0, 0.06)))  # open again, 1 cm off: the closest approach
+    score = watch.result()
+    assert score.approach_m == pytest.approx(0.01)
+    assert score.closed_at_m == pytest.approx(0.03) and score.closed_above_m == pytest.approx(0.01)
+
+
+def test_without_a_named_cube_the_approach_is_to_the_nearest_and_a_held_cube_reads_as_closed() -> None:
+    t6 = trial("T6")
+    assert t6.target is None
+    watch = TrialWatch(t6, T0)
+    watch.scene(cubes_at(0.1, {"green": (0.5, 0.0, 0.02), "gray": (0.3, 0.0, 0.02)}))
+    watch.robot(robot_at(0.5, (0.31, 0.0, 0.2)))
+    watch.robot(robot_at(1.0, (0.3, 0.0, 0.02), opening_m=0.02))  # closed on a 4 cm cube: 20 of 25 mm open
+    score = watch.result()
+    assert score.approach_m == pytest.approx(0.0) and score.closed_at_m == pytest.approx(0.0)
+    open_wide = TrialWatch(t6, T0)  # positive control: 24 of 25 mm is open
+    open_wide.scene(cubes_at(0.1, {"green": (0.5, 0.0, 0.02)}))
+    open_wide.robot(robot_at(0.5, (0.5, 0.0, 0.1)))
+    open_wide.robot(robot_at(1.0, (0.5, 0.0, 0.02), opening_m=0.024))
+    assert open_wide.result().approach_m == pytest.approx(0.0) and open_wide.result().closed_at_m is None
+
+
+def test_the_approach_summary_takes_the_trials_that_measured_it() -> None:
+    def score(approach_cm: float | None, closed_cm: float | None = None) -> TrialScore:
+        return TrialScore(False, False, None, None, None, None, 10.0,
+                          approach_m=None if approach_cm is None else approach_cm / 100,
+                          closed_at_m=None if closed_cm is None else closed_cm / 100)  # fmt: skip
+
+    summary = approach_summary([score(12.0), score(2.0, 2.5), score(5.0, 4.0), score(None), score(0.5, 0.5)])
+    assert summary["measured"] == 4
+    assert summary["approach_cm"] == {"median": 3.5, "min": 0.5, "max": 12.0}
+    assert summary["closed_at_cm_median"] == 2.5
+    assert summary["closed_near"]["k"] == 2 and summary["closed_near"]["n"] == 4
+    none = approach_summary([score(None)])
+    assert none["measured"] == 0 and none["approach_cm"] is None and none["closed_at_cm_median"] is None
+
+
+def test_the_report_shows_the_approach_where_it_was_measured() -> None:
+    suite = load_suite("paper")
+    rows = rows_for("paper", placed_every=2)
+    plain = markdown(build(suite, rows, {"policy": "scripted"}))
+    assert "closest approach cm" not in plain, "rows from before the approach existed: no empty columns"
+    for i, row in enumerate(rows):
+        row.update(approach_m=0.01 * (i % 5), closed_at_m=0.02 if i % 2 else None, closed_above_m=0.005)
+    report = build(suite, rows, {"policy": "act"})
+    t1 = report["tests"][0]
+    assert t1["variants"][0]["approach"]["measured"] == 10
+    assert t1["total"]["approach"]["approach_cm"] == {"median": 2.0, "min": 0.0, "max": 4.0}
+    md = markdown(report)
+    assert "| closest approach cm, median [min-max] | closed within 3 cm |" in md
+    assert "| 2.0 [0.0-4.0] | 50.0 [" in md, md[:3000]
+    assert "| 2.0 (+0.5) |" in md, "a trial's closed-at distance with its height"

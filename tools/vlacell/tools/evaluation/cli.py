@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import shlex
 import statistics
 import sys
@@ -34,6 +35,16 @@ def _size(text: str) -> tuple[int, int]:
     if not sep or not width.isdigit() or not height.isdigit() or not (16 <= int(width) <= 4096):
         raise argparse.ArgumentTypeError(f"a camera size is WIDTHxHEIGHT, e.g. 256x256, got {text!r}")
     return int(width), int(height)
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"a fraction in [0, 1], got {text!r}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -62,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--lockstep-budget-ms", type=float, default=0.0,
                         help="simulated time a chunk request may take before the twin holds its time")  # fmt: skip
     parser.add_argument("--no-lockstep", action="store_true", help="pace the twin to wall time instead")
+    parser.add_argument("--chunk-request-threshold", type=_fraction, metavar="F",
+                        help="the robot asks for the next chunk when this fraction of the last one is left "
+                             "(default 0.5; higher: re-plans more often, more inferences)")  # fmt: skip
     parser.add_argument("--ready-timeout-s", type=float, default=180.0)
     return parser
 
@@ -92,7 +106,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           resume=args.resume, time_limit_s=args.time_limit_s, camera_size=args.camera_size,
                           lockstep=not args.no_lockstep, lockstep_budget_ms=args.lockstep_budget_ms,
                           ready_timeout_s=args.ready_timeout_s, only=only,
-                          resize_images=args.resize_images)  # fmt: skip
+                          resize_images=args.resize_images,
+                          chunk_request_threshold=args.chunk_request_threshold)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     done = read_done(results)
     jobs = [job for job in options.jobs() if job.key not in done]

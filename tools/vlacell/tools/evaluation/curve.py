@@ -6,8 +6,9 @@
 For each ``RUN/checkpoints/<step>/pretrained_model`` (``lerobot-train``'s layout; ``last`` is a link and is
 skipped), ``vlacell eval`` runs into ``OUT/<step>/`` (resumable: finished trials are kept, a finished
 checkpoint is not run again), then ``OUT/curve.json`` (per step: trials, pick and place with their 95 % Wilson
-intervals) and ``OUT/curve.png`` are written. Exit status: 0 when every checkpoint was evaluated, 1 when one
-could not be, 2 for bad arguments.
+intervals, and how near the policy came: the median closest approach of the TCP to the cube and the trials whose
+gripper closed within 3 cm of it) and ``OUT/curve.png`` (rates above, approach below) are written. Exit status:
+0 when every checkpoint was evaluated, 1 when one could not be, 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from typing import Any
 
 from vlacell.tools.cli import say
 from vlacell.tools.evaluation import cli as eval_cli
+from vlacell.tools.evaluation.report import score_of
 from vlacell.tools.evaluation.runner import read_done
-from vlacell.tools.evaluation.scoring import wilson
+from vlacell.tools.evaluation.scoring import approach_summary, wilson
 
 
 def checkpoints(run: Path) -> list[tuple[int, Path]]:
@@ -35,7 +37,8 @@ def checkpoints(run: Path) -> list[tuple[int, Path]]:
 
 
 def point(step: int, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """One point of the curve: trials that ran, picks and places with their Wilson intervals (%)."""
+    """One point of the curve: trials that ran, picks and places with their Wilson intervals (%), and the
+    approach summary (:func:`~.scoring.approach_summary`) of the trials that ran."""
     ran = [r for r in rows if not r.get("error")]
     out: dict[str, Any] = {"step": step, "trials": len(ran), "errors": len(rows) - len(ran)}
     for what in ("picked", "placed"):
@@ -43,6 +46,7 @@ def point(step: int, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         interval = wilson(k, len(ran))
         out[what] = {"k": k, "percent": 100.0 * k / len(ran) if ran else None,
                      "ci95": [100.0 * v for v in interval] if interval else None}  # fmt: skip
+    out["approach"] = approach_summary([score_of(r) for r in ran])
     return out
 
 
@@ -53,7 +57,12 @@ def plot(points: Sequence[dict[str, Any]], title: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.0), dpi=120)
+    near = [p for p in points if (p.get("approach") or {}).get("approach_cm")]
+    if near:
+        fig, (ax, below) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=120, sharex=True,
+                                        gridspec_kw={"height_ratios": [3, 2]})  # fmt: skip
+    else:
+        fig, ax = plt.subplots(figsize=(7.0, 4.0), dpi=120)
     steps = [p["step"] for p in points]
     for what, colour in (("placed", "tab:green"), ("picked", "tab:blue")):
         values = [p[what]["percent"] or 0.0 for p in points]
@@ -62,12 +71,32 @@ def plot(points: Sequence[dict[str, Any]], title: str, path: Path) -> None:
         high = [max(0.0, (p[what]["ci95"] or [v, v])[1] - v) for v, p in zip(values, points, strict=True)]
         ax.errorbar(steps, values, yerr=[low, high], marker="o", capsize=3, color=colour,
                     label="place" if what == "placed" else "pick")  # fmt: skip
-    ax.set_xlabel("training steps")
     ax.set_ylabel("% of trials")
     ax.set_ylim(-5, 105)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
+    if near:
+        at = [p["step"] for p in near]
+        cm = [p["approach"]["approach_cm"] for p in near]
+        median = [c["median"] for c in cm]
+        spread = [[m - c["min"] for m, c in zip(median, cm, strict=True)],
+                  [c["max"] - m for m, c in zip(median, cm, strict=True)]]  # fmt: skip
+        below.errorbar(at, median, yerr=spread, marker="o", capsize=3, color="tab:purple",
+                       label="closest approach, median [min-max]")  # fmt: skip
+        closed = [p["approach"]["closed_near"]["percent"] or 0.0 for p in near]
+        twin = below.twinx()
+        twin.plot(at, closed, marker="s", linestyle="--", color="tab:orange", label="closed within 3 cm (%)")
+        twin.set_ylim(-5, 105)
+        twin.set_ylabel("% closed within 3 cm")
+        below.set_ylabel("TCP to cube, cm")
+        below.set_ylim(bottom=0)
+        below.grid(alpha=0.3)
+        below.legend(loc="upper left", fontsize=8)
+        twin.legend(loc="upper right", fontsize=8)
+        below.set_xlabel("training steps")
+    else:
+        ax.set_xlabel("training steps")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -85,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--time-limit-s", type=float)
     parser.add_argument("--every", type=int, default=1, help="evaluate every n-th checkpoint (and the last)")
     parser.add_argument("--resize-images", action="store_true", help="as vlacell eval --resize-images")
+    parser.add_argument("--chunk-request-threshold", help="as vlacell eval --chunk-request-threshold")
     return parser
 
 
@@ -103,7 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         eval_argv = ["--suite", args.suite, "--policy-path", str(policy), "--out", str(out),
                      "--trials-per-case", str(args.trials_per_case)]  # fmt: skip
         for flag, value in (("--only", args.only), ("--camera-size", args.camera_size),
-                            ("--time-limit-s", args.time_limit_s)):  # fmt: skip
+                            ("--time-limit-s", args.time_limit_s),
+                            ("--chunk-request-threshold", args.chunk_request_threshold)):  # fmt: skip
             if value:
                 eval_argv += [flag, str(value)]
         if args.resize_images:
@@ -119,7 +150,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             status = status or (1 if code else 0)
         points.append(point(step, list(read_done(out / "trials.jsonl").values())))
         last = points[-1]
-        say(f"checkpoint {step}: place {last['placed']['k']}/{last['trials']}, pick {last['picked']['k']}")
+        cm = last["approach"]["approach_cm"]
+        closest = f", closest approach median {cm['median']:.1f} cm" if cm else ""
+        say(
+            f"checkpoint {step}: place {last['placed']['k']}/{last['trials']}, pick {last['picked']['k']}{closest}"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "curve.json").write_text(json.dumps({"run": str(args.run), "suite": args.suite,
                                                      "only": args.only, "points": points}, indent=2))  # fmt: skip

@@ -16,13 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from vlacell.tools.evaluation.plan import Suite
-from vlacell.tools.evaluation.scoring import Rate, TrialScore, rates
+from vlacell.tools.evaluation.scoring import NEAR_M, Rate, TrialScore, approach_summary, rates
 
 #: the reference's aggregates: which groups of tests, in the paper's order
 GROUPS: dict[str, tuple[str, ...]] = {"ID": ("ID",), "OOD": ("OOD",), "all": ("ID", "OOD")}
 
 
-def _score(row: dict[str, Any]) -> TrialScore:
+def score_of(row: dict[str, Any]) -> TrialScore:
+    """The score of a result row (``trials.jsonl``); rows written before a field existed read as unmeasured."""
     return TrialScore(
         picked=bool(row.get("picked")),
         placed=bool(row.get("placed")),
@@ -31,6 +32,9 @@ def _score(row: dict[str, Any]) -> TrialScore:
         correct_place=row.get("correct_place"),
         found_box=row.get("found_box"),
         duration_s=float(row.get("duration_s") or 0.0),
+        approach_m=row.get("approach_m"),
+        closed_at_m=row.get("closed_at_m"),
+        closed_above_m=row.get("closed_above_m"),
     )
 
 
@@ -39,7 +43,7 @@ def build(suite: Suite, rows: Sequence[dict[str, Any]], meta: dict[str, Any]) ->
     scored = [r for r in rows if not r.get("error")]
     by_variant: dict[tuple[str, str], list[TrialScore]] = {}
     for row in scored:
-        by_variant.setdefault((row["test"], row["variant"]), []).append(_score(row))
+        by_variant.setdefault((row["test"], row["variant"]), []).append(score_of(row))
     tests = []
     for test in suite.spec.tests:
         variants = []
@@ -49,13 +53,15 @@ def build(suite: Suite, rows: Sequence[dict[str, Any]], meta: dict[str, Any]) ->
             scores = by_variant.get((test.id, variant.name), [])
             all_scores += scores
             variants.append({"name": variant.name, "box": variant.box.label() if variant.box else "",
-                             "reference": variant.reference, **rates(scores, colors).as_dict()})  # fmt: skip
+                             "reference": variant.reference, **rates(scores, colors).as_dict(),
+                             "approach": approach_summary(scores)})  # fmt: skip
         tests.append({"id": test.id, "title": test.title, "group": test.group, "score": test.score.value,
-                      "variants": variants, "total": rates(all_scores, colors).as_dict()})  # fmt: skip
+                      "variants": variants, "total": {**rates(all_scores, colors).as_dict(),
+                                                      "approach": approach_summary(all_scores)}})  # fmt: skip
     aggregates = {}
     for name, groups in GROUPS.items():
         group_tests = {t.id for t in suite.spec.tests if t.group in groups}
-        scores = [_score(r) for r in scored if r["test"] in group_tests]
+        scores = [score_of(r) for r in scored if r["test"] in group_tests]
         aggregates[name] = {"tests": sorted(group_tests), **rates(scores).as_dict(),
                             "reference": suite.spec.reference.aggregates.get(name, {})}  # fmt: skip
     errors = [{"key": r["key"], "error": r["error"]} for r in rows if r.get("error")]
@@ -73,6 +79,22 @@ def _pct(rate: dict[str, Any]) -> str:
 
 def _ref(reference: dict[str, float], name: str) -> str:
     return f"{reference[name]:g}" if name in reference else "-"
+
+
+#: the per-test column of the closest approach
+_APPROACH = "closest approach cm, median [min-max]"
+
+
+def _cm(metres: float | None) -> str:
+    return "-" if metres is None else f"{100 * metres:.1f}"
+
+
+def _approach_cells(summary: dict[str, Any]) -> list[str]:
+    """The closest approach and the closed-near rate of an :func:`approach_summary`, as table cells."""
+    cm = summary.get("approach_cm")
+    if not summary.get("measured") or not cm:
+        return ["-", "-"]
+    return [f"{cm['median']:.1f} [{cm['min']:.1f}-{cm['max']:.1f}]", _pct(summary["closed_near"])]
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -96,24 +118,33 @@ def markdown(report: dict[str, Any]) -> str:
         extra = sorted(
             {k for v in test["variants"] for k in v if k.startswith(("taken_", "correct", "found"))}
         )
+        near = any((v.get("approach") or {}).get("measured") for v in test["variants"])
+        columns = extra + ([_APPROACH, f"closed within {NEAR_M * 100:g} cm"] if near else [])
         lines += ["", f"## {test['id']}: {test['title']}", "",
-                  "| variant | n | pick | place | PASP | " + " | ".join(extra) + (" | " if extra else "")
-                  + "reference |", "|---|---:|---|---|---|" + "---|" * len(extra) + "---|"]  # fmt: skip
+                  "| variant | n | pick | place | PASP | " + " | ".join(columns) + (" | " if columns else "")
+                  + "reference |", "|---|---:|---|---|---|" + "---|" * len(columns) + "---|"]  # fmt: skip
         for v in [*test["variants"], {"name": "**all**", **test["total"], "reference": {}}]:
             ref = ", ".join(f"{k} {val:g}" for k, val in v.get("reference", {}).items()) or "-"
             cells = [_pct(v.get(k, {})) for k in extra]
+            if near:
+                cells += _approach_cells(v.get("approach") or {})
             lines.append(f"| {v['name']} | {v['n']} | {_pct(v['pick'])} | {_pct(v['place'])} | {_pct(v['pasp'])} | "
                          + "".join(f"{c} | " for c in cells) + f"{ref} |")  # fmt: skip
     if report["errors"]:
         lines += ["", "## Trials that did not run", ""] + [
             f"- {e['key']}: {e['error']}" for e in report["errors"]
         ]
-    lines += ["", "## Trials", "", "| trial | pick | place | taken | cell s | host s | MCAP |",
-              "|---|---|---|---|---:|---:|---|"]  # fmt: skip
+    lines += ["", "## Trials", "", "closest: the TCP's closest horizontal approach to the cube; closed at: the closest "
+              "with the gripper closed, and the TCP's height above the cube's centre then (cm)", "",
+              "| trial | pick | place | taken | closest cm | closed at cm (height) | cell s | host s | MCAP |",
+              "|---|---|---|---|---:|---:|---:|---:|---|"]  # fmt: skip
     for row in report["trials"]:
         mark = {True: "yes", False: "no", None: "-"}
+        closed = "-" if row.get("closed_at_m") is None else (
+            f"{100 * row['closed_at_m']:.1f} ({100 * (row.get('closed_above_m') or 0.0):+.1f})")  # fmt: skip
         lines.append(f"| {row['key']} | {mark[row.get('picked')]} | {mark[row.get('placed')]} | "
-                     f"{row.get('taken') or '-'} | {row.get('duration_s', 0):.1f} | {row.get('wall_s', 0):.1f} | "
+                     f"{row.get('taken') or '-'} | {_cm(row.get('approach_m'))} | {closed} | "
+                     f"{row.get('duration_s', 0):.1f} | {row.get('wall_s', 0):.1f} | "
                      f"{Path(row['mcap']).name if row.get('mcap') else '-'} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 

@@ -4,8 +4,9 @@ Each cell is the whole stack as processes (robot on the twin, camera, policy, re
 :mod:`vlacell.tools.launch` on the cell's clock, in lockstep: the twin runs as fast as the cores allow and holds
 its time while a requested chunk is late, so a trial gives the same result on an idle or a loaded machine. Per
 trial: ``POST /episodes`` with the trial's scene and prompt (the twin resets to it, every topic is recorded to
-MCAP), then ``sim.task`` / ``sim.scene`` are watched on the cell's clock until the task is done
-(:meth:`~.scoring.TrialWatch.done`) or the trial's time limit of cell time passed, then the episode is stopped
+MCAP), then ``sim.task`` / ``sim.scene`` (and ``robot.state``, for how near the TCP came to the cube) are
+watched on the cell's clock until the task is done (:meth:`~.scoring.TrialWatch.done`) or the trial's time limit
+of cell time passed, then the episode is stopped
 (``success`` / ``failure``). ``parallel`` cells run side by side (their own cell names and ports), taking trials
 from one queue.
 
@@ -27,8 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vlacell.contracts.messages import ClockTick, Message, SceneState, TaskStatus
-from vlacell.contracts.topics import CELL_CLOCK, SIM_SCENE, SIM_TASK, Delivery
+from vlacell.contracts.messages import ClockTick, Message, RobotState, SceneState, TaskStatus
+from vlacell.contracts.topics import CELL_CLOCK, ROBOT_STATE, SIM_SCENE, SIM_TASK, Delivery
 from vlacell.core.bus import Bus, Received, Subscription
 from vlacell.core.cellclock import CellClock
 from vlacell.tools.episode import ApiError, call, http_text
@@ -71,6 +72,8 @@ class EvalOptions:
     purpose: str = "eval"
     #: a checkpoint's runner resizes camera images to its own size (area interpolation, as the export does)
     resize_images: bool = False
+    #: the robot asks for the next chunk when this fraction of the last one is left (None: the robot's default)
+    chunk_request_threshold: float | None = None
 
     def jobs(self) -> list[Job]:
         """Every (trial, repetition) to run, in suite order (``only``: those tests)."""
@@ -113,6 +116,8 @@ def cell_plan(options: EvalOptions, index: int) -> CellPlan:
         robot += ["--backend", json.dumps({"type": "mujoco", "model": {"camera_sizes": sizes}})]
     if options.lockstep_budget_ms:
         robot += ["--lockstep-budget-ms", str(options.lockstep_budget_ms)]
+    if options.chunk_request_threshold is not None:
+        robot += ["--chunk-request-threshold", str(options.chunk_request_threshold)]
     extra = {
         "robot": (*robot, *options.extra_args.get("robot", ())),
         "policy": (*policy_args(options), *options.extra_args.get("policy", ())),
@@ -203,6 +208,7 @@ class Worker:
         wall0 = time.monotonic()
         task = self.bus.subscribe(SIM_TASK, delivery=Delivery.LOSSLESS, depth=4096)
         scene = self.bus.subscribe(SIM_SCENE, delivery=Delivery.LOSSLESS, depth=4096)
+        robot = self.bus.subscribe(ROBOT_STATE, delivery=Delivery.LOSSLESS, depth=4096)
         row: dict[str, Any] = {"key": job.key, "trial": trial.id, "test": trial.test, "variant": trial.variant,
                                "rep": job.rep, "cell": self.cell.plan.cell, "prompt": trial.prompt,
                                "time_limit_s": limit_s}  # fmt: skip
@@ -215,17 +221,19 @@ class Worker:
             info = await asyncio.to_thread(call, f"{self.recorder_url}/episodes", "POST", body)
             episode_id = info["id"]
             row["episode"], row["mcap"] = episode_id, str(self.cell.plan.recordings_dir / info["file"])
-            watch = await self._follow(trial, task, scene, limit_s, wall0)
+            watch = await self._follow(trial, _Watched(task, scene, robot), limit_s, wall0)
             score = watch.result()
             row.update(picked=score.picked, placed=score.placed, taken=score.taken, correct=score.correct,
                        correct_place=score.correct_place, found_box=score.found_box, duration_s=score.duration_s,
-                       ended_early=watch.done(), error=None)  # fmt: skip
+                       ended_early=watch.done(), error=None, approach_m=_m(score.approach_m),
+                       closed_at_m=_m(score.closed_at_m), closed_above_m=_m(score.closed_above_m))  # fmt: skip
             outcome = "success" if score.placed else "failure"
         except (ApiError, OSError, TimeoutError, KeyError) as exc:
             row.update(error=f"{type(exc).__name__}: {exc}")
         finally:
             task.close()
             scene.close()
+            robot.close()
             if episode_id is not None:
                 try:
                     note = f"vlacell {self.options.purpose} {trial.id}"
@@ -261,8 +269,7 @@ class Worker:
     async def _follow(
         self,
         trial: Trial,
-        task: Subscription[TaskStatus],
-        scene: Subscription[SceneState],
+        subs: _Watched,
         limit_s: float,
         wall0: float,
     ) -> TrialWatch:
@@ -270,7 +277,7 @@ class Worker:
         wall_limit = WALL_LIMIT_FACTOR * limit_s + 60.0
         while True:  # the twin resets to the trial's scene (older scenes are the previous trial's)
             within = max(1.0, wall_limit - (time.monotonic() - wall0))
-            got = await next_within(scene, within)
+            got = await next_within(subs.scene, within)
             if got is None:
                 raise TimeoutError(f"no scene of the trial within {within:.0f} s of host time")
             received = got
@@ -283,8 +290,8 @@ class Worker:
         while self.clock.now_ns() < deadline_ns and not watch.done():
             if time.monotonic() - wall0 > wall_limit:
                 raise TimeoutError(f"the cell took over {wall_limit:.0f} s of host time for {limit_s:.0f} s")
-            await _drain(task, scene, watch, timeout_s=0.5)
-        await _drain(task, scene, watch, timeout_s=0.0)
+            await _drain(subs, watch, timeout_s=0.5)
+        await _drain(subs, watch, timeout_s=0.0)
         return watch
 
 
@@ -300,15 +307,30 @@ async def next_within[M: Message](sub: Subscription[M], timeout_s: float) -> Rec
     return getter.result() if getter in done else None
 
 
-async def _drain(
-    task: Subscription[TaskStatus], scene: Subscription[SceneState], watch: TrialWatch, timeout_s: float
-) -> None:
-    """Feed every queued sample to ``watch`` (waiting up to ``timeout_s`` for the first task sample)."""
-    if timeout_s > 0 and (first := await next_within(task, timeout_s)) is not None:
+@dataclass(frozen=True)
+class _Watched:
+    """The subscriptions a trial is scored from."""
+
+    task: Subscription[TaskStatus]
+    scene: Subscription[SceneState]
+    robot: Subscription[RobotState]
+
+
+def _m(value: float | None) -> float | None:
+    """A distance for the result row: metres to 0.1 mm."""
+    return None if value is None else round(value, 4)
+
+
+async def _drain(subs: _Watched, watch: TrialWatch, timeout_s: float) -> None:
+    """Feed every queued sample to ``watch`` (waiting up to ``timeout_s`` for the first task sample): the scenes
+    first, so the robot states are measured against the newest cube poses."""
+    if timeout_s > 0 and (first := await next_within(subs.task, timeout_s)) is not None:
         watch.task(first.message)
-    while (s := scene.get_nowait()) is not None:
+    while (s := subs.scene.get_nowait()) is not None:
         watch.scene(s.message)
-    while (t := task.get_nowait()) is not None:
+    while (r := subs.robot.get_nowait()) is not None:
+        watch.robot(r.message)
+    while (t := subs.task.get_nowait()) is not None:
         watch.task(t.message)
 
 

@@ -12,21 +12,34 @@ Per kind of test: ``pick_place`` scores the named cube; ``choice`` (no colour na
 first one held for :data:`MIN_HOLD_S`, and records its colour; ``compliance`` scores the cube taken and whether it
 is the named one (``correct``, and ``correct_place`` when the named cube ends in the box); ``found_box`` adds
 whether the held cube was carried over the box's footprint (grown by :data:`FOUND_MARGIN_M`).
+
+Below success, how near a policy came (``robot.state``'s TCP against the cube's true pose, in the base frame):
+``approach_m``, the closest horizontal distance of the TCP to the cube over the trial; ``closed_at_m``, the closest
+horizontal distance at which the gripper was closed (its opening under :data:`CLOSED_FRACTION` of the trial's
+widest), with ``closed_above_m``, the TCP's height above the cube's centre at that moment. The cube is the trial's
+named one, or the nearest cube when none is named. A learning curve whose place rate is still 0 shows progress
+in these.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
-from vlacell.contracts.messages import SceneState, TaskStatus
+from vlacell.contracts.messages import RobotState, SceneState, TaskStatus
 from vlacell.tools.evaluation.plan import Score, Trial
 
 #: a pick needs the cube held without a break for this long (s of cell time)
 MIN_HOLD_S = 1.0
 #: "found the box": the held cube's centre came within the box footprint grown by this (m)
 FOUND_MARGIN_M = 0.02
+#: the gripper counts as closed when its opening is under this fraction of the widest seen in the trial
+CLOSED_FRACTION = 0.9
+#: "closed near the cube": within this horizontal distance of its centre (m)
+NEAR_M = 0.03
 #: the normal quantile of a two-sided 95 % interval
 Z95 = 1.959963984540054
 
@@ -45,6 +58,11 @@ class TrialWatch:
     in_box: dict[str, bool] = field(default_factory=dict)
     last_ns: int = 0
     _box_xy: tuple[float, float] | None = None
+    _cubes: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    _widest_m: float = 0.0
+    approach_m: float | None = None
+    closed_at_m: float | None = None
+    closed_above_m: float | None = None
 
     def task(self, status: TaskStatus) -> None:
         """A ``sim.task`` sample (its stamp is the cell's time)."""
@@ -72,6 +90,7 @@ class TrialWatch:
         """A ``sim.scene`` sample: is a held cube over the box?"""
         if scene.header.stamp_ns < self.start_ns:
             return
+        self._cubes = {o.color: o.position_m for o in scene.objects if o.kind == "cube"}
         box = next((o for o in scene.objects if o.kind == "box"), None)
         if box is None:
             return
@@ -83,6 +102,31 @@ class TrialWatch:
                 continue
             if seen.covers(obj.position_m[0], obj.position_m[1], margin_m=FOUND_MARGIN_M):
                 self.found_box = True
+
+    def robot(self, state: RobotState) -> None:
+        """A ``robot.state`` sample: the TCP's horizontal distance to the cube (against the latest scene), and
+        whether the gripper is closed there. Samples before the trial start or before its first scene are
+        ignored."""
+        if state.header.stamp_ns < self.start_ns:
+            return
+        opening_m = state.gripper_position_m
+        self._widest_m = max(self._widest_m, opening_m)
+        named = self.trial.target
+        if named is not None:
+            cubes = [self._cubes[named]] if named in self._cubes else []
+        else:
+            cubes = list(self._cubes.values())
+        if not cubes:
+            return
+        x, y, z = state.tcp_position_m
+        cube = min(cubes, key=lambda c: math.hypot(x - c[0], y - c[1]))
+        distance_m = math.hypot(x - cube[0], y - cube[1])
+        if self.approach_m is None or distance_m < self.approach_m:
+            self.approach_m = distance_m
+        closed = opening_m < CLOSED_FRACTION * self._widest_m
+        if closed and (self.closed_at_m is None or distance_m < self.closed_at_m):
+            self.closed_at_m = distance_m
+            self.closed_above_m = z - cube[2]
 
     @property
     def scored_cube(self) -> str | None:
@@ -118,6 +162,9 @@ class TrialWatch:
             else bool(self.in_box.get(target or "")),
             found_box=self.found_box if self.trial.score is Score.FOUND_BOX else None,
             duration_s=max(0, self.last_ns - self.start_ns) / 1e9,
+            approach_m=self.approach_m,
+            closed_at_m=self.closed_at_m,
+            closed_above_m=self.closed_above_m,
         )
 
 
@@ -132,6 +179,12 @@ class TrialScore:
     correct_place: bool | None
     found_box: bool | None
     duration_s: float
+    #: closest horizontal TCP-to-cube distance (m); None when no robot state was seen
+    approach_m: float | None = None
+    #: closest horizontal TCP-to-cube distance with the gripper closed (m); None when it never closed
+    closed_at_m: float | None = None
+    #: the TCP's height above the cube's centre at ``closed_at_m`` (m)
+    closed_above_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -189,6 +242,24 @@ class Rates:
     def as_dict(self) -> dict[str, object]:
         return {"n": self.n, "pick": self.pick.as_dict(), "place": self.place.as_dict(),
                 "pasp": self.pasp.as_dict(), **{k: v.as_dict() for k, v in self.extra.items()}}  # fmt: skip
+
+
+def approach_summary(scores: Sequence[TrialScore]) -> dict[str, Any]:
+    """How near the trials came to the cube, over those that measured it: ``measured`` trials, the closest
+    approach in cm (median, min, max), the distance at which the gripper closed in cm (median over the trials that
+    closed it), and ``closed_near``: trials whose gripper closed within :data:`NEAR_M` of the cube (a rate with its
+    Wilson interval). Empty values (None) when nothing was measured."""
+    measured = [s for s in scores if s.approach_m is not None]
+    approach_cm = sorted(100.0 * s.approach_m for s in measured if s.approach_m is not None)
+    closed_cm = [100.0 * s.closed_at_m for s in measured if s.closed_at_m is not None]
+    near = sum(1 for s in measured if s.closed_at_m is not None and s.closed_at_m <= NEAR_M)
+    return {
+        "measured": len(measured),
+        "approach_cm": None if not approach_cm else {
+            "median": _r(statistics.median(approach_cm)), "min": _r(approach_cm[0]), "max": _r(approach_cm[-1])},
+        "closed_at_cm_median": _r(statistics.median(closed_cm)) if closed_cm else None,
+        "closed_near": Rate(near, len(measured)).as_dict(),
+    }  # fmt: skip
 
 
 def rates(scores: Sequence[TrialScore], cube_colors: Iterable[str] = ()) -> Rates:
