@@ -5,6 +5,10 @@ the loop test (tests/tools/test_learning_loop.py) runs lerobot-train for real.""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -94,3 +98,68 @@ def test_the_smolvla_command_points_at_the_local_vlm_and_its_image_size(tmp_path
     argv = train.train_argv(args, "cpu", "pyav")
     assert f"--policy.vlm_model_name={vlm.resolve()}" in argv
     assert "--policy.resize_imgs_with_padding=[96,96]" in argv and "--policy.load_vlm_weights=false" in argv
+
+
+CHILD = """
+import os, pathlib, signal, sys, time
+out = pathlib.Path(sys.argv[1])
+def stop(signum, frame):
+    (out / f"stopped-{signal.Signals(signum).name}").write_text("")
+    sys.exit(0)
+signal.signal(signal.SIGINT, stop)
+signal.signal(signal.SIGTERM, stop)
+(out / "pid").write_text(str(os.getpid()))
+while True:
+    time.sleep(0.05)
+"""
+WRAPPER = """
+import os, sys
+from vlacell.tools.stopping import stop_like_ctrl_c
+from vlacell.tools.train import run_until_stopped
+stop_like_ctrl_c()
+sys.exit(run_until_stopped([sys.executable, "-c", sys.argv[1], sys.argv[2]], dict(os.environ), grace_s=10))
+"""
+
+
+def start_wrapper(tmp_path: Path) -> tuple[subprocess.Popen[bytes], int]:
+    """The wrapper (as ``vlacell train`` runs lerobot-train) started as a shell's background job: SIGINT ignored."""
+    ignore = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731
+    wrapper = subprocess.Popen([sys.executable, "-c", WRAPPER, CHILD, str(tmp_path)], preexec_fn=ignore)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "pid").is_file() or not (tmp_path / "pid").read_text():
+        assert wrapper.poll() is None and time.monotonic() < deadline, "the child did not start"
+        time.sleep(0.05)
+    return wrapper, int((tmp_path / "pid").read_text())
+
+
+def gone(pid: int, within_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            return True
+        if state == "Z":  # exited; its new parent has not reaped it yet
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_stopping_the_wrapper_stops_lerobot_train_first(tmp_path: Path, sig: signal.Signals) -> None:
+    wrapper, child = start_wrapper(tmp_path)
+    assert not gone(child, within_s=0.5), "positive control: the child runs until asked"
+    wrapper.send_signal(sig)
+    assert wrapper.wait(timeout=30) == 130
+    assert (tmp_path / "stopped-SIGINT").is_file(), "the child was asked to stop (as Ctrl-C would)"
+    assert gone(child)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_lerobot_train_never_outlives_a_killed_wrapper(tmp_path: Path) -> None:
+    wrapper, child = start_wrapper(tmp_path)
+    wrapper.kill()
+    wrapper.wait(timeout=30)
+    assert gone(child), "orphaned"
+    assert (tmp_path / "stopped-SIGTERM").is_file(), "the parent-death signal reached it"

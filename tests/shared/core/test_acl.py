@@ -32,6 +32,7 @@ def _keys(identity: str, rule: str) -> set[str]:
         ("recorder", "policy.observations", False, True),  # the recorder records the whole cell
         ("teleop", "robot.joint", True, False),
         ("eval", "sim.task", False, True),
+        ("eval", "robot.state", False, True),  # how near a policy came to the cube
         ("replay", "camera.frames", True, False),
     ],
 )

@@ -20,7 +20,9 @@ trains on a 2-core machine: ACT with a 256-wide transformer, no VAE, the backbon
 rate because it starts from scratch), ``default`` (LeRobot's own defaults). SmolVLA needs ``--vlm-path``: a local
 SmolVLM directory (config + tokenizer, no weights downloaded), e.g. one made by ``vlacell train --make-vlm DIR``.
 
-Exit status: lerobot-train's (0 when it finished), 2 for bad arguments.
+Ctrl-C, SIGTERM or SIGHUP stop lerobot-train too (SIGINT, then a kill after 30 s), and lerobot-train never
+outlives this process (it gets SIGTERM when this one dies, even by SIGKILL); ``--resume`` goes on from the last
+checkpoint. Exit status: lerobot-train's (0 when it finished), 2 for bad arguments, 130 when stopped.
 """
 
 from __future__ import annotations
@@ -29,14 +31,16 @@ import argparse
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from vlacell.contracts.conventions import CONVENTIONS_FILE
 from vlacell.tools.cli import say
+from vlacell.tools.stopping import stop_like_ctrl_c
 
 #: ``--size`` presets per policy: lerobot-train arguments
 SIZES: dict[str, dict[str, list[str]]] = {
@@ -155,6 +159,47 @@ def _vlm_image_size(vlm: Path) -> int:
         return 512
 
 
+#: after Ctrl-C / SIGTERM, how long lerobot-train may take to stop on its SIGINT before it is killed (s)
+STOP_GRACE_S = 30.0
+
+
+def run_until_stopped(command: Sequence[str], env: dict[str, str], grace_s: float = STOP_GRACE_S) -> int:
+    """Run ``command`` to its end; its exit status. The child is bound to this process: it gets SIGTERM when this
+    process dies, however (Linux's parent-death signal), and a ``KeyboardInterrupt`` here (Ctrl-C; SIGTERM after
+    :func:`~vlacell.tools.stopping.stop_like_ctrl_c`) sends it SIGINT, waits ``grace_s`` for it to stop, kills it
+    after that, and returns 130. Main thread only (the interrupt is raised there)."""
+    bind = _parent_death_signal()
+    child = subprocess.Popen(list(command), env=env, preexec_fn=bind)
+    try:
+        return child.wait()
+    except KeyboardInterrupt:
+        if child.poll() is None:
+            child.send_signal(signal.SIGINT)
+        try:
+            child.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        return 130
+
+
+def _parent_death_signal() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that makes the child get SIGTERM when this process ends (Linux), else None. The libc
+    function is looked up here, in the parent: the child only makes the one call between fork and exec."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    import ctypes.util
+
+    prctl = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).prctl
+    pr_set_pdeathsig = 1
+
+    def bind() -> None:
+        prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+
+    return bind
+
+
 def stamp_checkpoints(out: Path, conventions: Path) -> list[Path]:
     """Copy ``conventions`` into every checkpoint under ``out`` that lacks it; returns those stamped."""
     stamped = []
@@ -230,10 +275,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     watcher = threading.Thread(target=stamp_while_training, name="stamp-checkpoints", daemon=True)
     watcher.start()
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "SVT_LOG": "1"}
+    stop_like_ctrl_c()  # SIGTERM / SIGHUP / a background job's SIGINT: lerobot-train is stopped, not orphaned
     try:
-        status = subprocess.call(command, env=env)
-    except KeyboardInterrupt:
-        status = 130
+        status = run_until_stopped(command, env)
     finally:
         done.set()
         watcher.join()
