@@ -145,7 +145,7 @@ def gone(pid: int, within_s: float = 10.0) -> bool:
     return False
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the child's state from Linux's /proc")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_stopping_the_wrapper_stops_lerobot_train_first(tmp_path: Path, sig: signal.Signals) -> None:
     wrapper, child = start_wrapper(tmp_path)
@@ -156,7 +156,7 @@ def test_stopping_the_wrapper_stops_lerobot_train_first(tmp_path: Path, sig: sig
     assert gone(child)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux-only")
 def test_lerobot_train_never_outlives_a_killed_wrapper(tmp_path: Path) -> None:
     wrapper, child = start_wrapper(tmp_path)
     wrapper.kill()

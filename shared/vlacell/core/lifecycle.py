@@ -3,7 +3,8 @@
 A launcher sets ``VLACELL_PARENT_PID`` in its children's environment; :func:`die_with_parent` (called at start by
 every service) asks Linux to send this process SIGTERM when that parent ends, however it ends (SIGKILL too), so
 the service stops gracefully (its recording closed, its token withdrawn). A parent already gone by then (the race
-between ``fork`` and this call) makes the process exit at once. Elsewhere than Linux it does nothing.
+between ``fork`` and this call) makes the process exit at once. Elsewhere than Linux it does nothing. A launcher
+of a foreign program binds it the same way with :func:`parent_death_preexec`.
 
 :func:`normal_scheduling` puts the calling thread back on Linux's time-sharing scheduler. Zenoh's shared-memory
 watchdog runs its threads at ``SCHED_FIFO`` 99, and a process's main thread has been seen there too (in a test
@@ -21,6 +22,7 @@ import logging
 import os
 import signal
 import sys
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
@@ -59,11 +61,31 @@ def die_with_parent(environ: dict[str, str] | None = None) -> bool:
         raise ValueError(f"{PARENT_ENV}={value!r} is not a process id")
     if not sys.platform.startswith("linux"):
         return False
-    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+    if _prctl()(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
         log.warning("could not ask to die with the parent", extra={"errno": ctypes.get_errno()})
         return False
     if os.getppid() != int(value):
         log.error("the parent is gone already: exiting", extra={"parent": value})
         raise SystemExit(1)
     return True
+
+
+def parent_death_preexec() -> Callable[[], None] | None:
+    """A ``preexec_fn`` for a child that is not a vlacell process (so cannot call :func:`die_with_parent`), such as
+    ``lerobot-train``: between fork and exec it asks Linux to send the child SIGTERM when the thread that started it
+    ends, however this process ends. None elsewhere than Linux. libc is looked up here, in the parent, so the child
+    makes just the one foreign call."""
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl = _prctl()
+
+    def bind() -> None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+    return bind
+
+
+def _prctl() -> Callable[..., int]:
+    """libc's ``prctl`` (Linux)."""
+    prctl: Callable[..., int] = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).prctl
+    return prctl

@@ -35,10 +35,11 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from vlacell.contracts.conventions import CONVENTIONS_FILE
+from vlacell.core.lifecycle import parent_death_preexec
 from vlacell.tools.cli import say
 from vlacell.tools.stopping import stop_like_ctrl_c
 
@@ -168,8 +169,7 @@ def run_until_stopped(command: Sequence[str], env: dict[str, str], grace_s: floa
     process dies, however (Linux's parent-death signal), and a ``KeyboardInterrupt`` here (Ctrl-C; SIGTERM after
     :func:`~vlacell.tools.stopping.stop_like_ctrl_c`) sends it SIGINT, waits ``grace_s`` for it to stop, kills it
     after that, and returns 130. Main thread only (the interrupt is raised there)."""
-    bind = _parent_death_signal()
-    child = subprocess.Popen(list(command), env=env, preexec_fn=bind)
+    child = subprocess.Popen(list(command), env=env, preexec_fn=parent_death_preexec())
     try:
         return child.wait()
     except KeyboardInterrupt:
@@ -181,23 +181,6 @@ def run_until_stopped(command: Sequence[str], env: dict[str, str], grace_s: floa
             child.kill()
             child.wait()
         return 130
-
-
-def _parent_death_signal() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that makes the child get SIGTERM when this process ends (Linux), else None. The libc
-    function is looked up here, in the parent: the child only makes the one call between fork and exec."""
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-    import ctypes.util
-
-    prctl = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).prctl
-    pr_set_pdeathsig = 1
-
-    def bind() -> None:
-        prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
-
-    return bind
 
 
 def stamp_checkpoints(out: Path, conventions: Path) -> list[Path]:

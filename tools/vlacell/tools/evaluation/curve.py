@@ -114,7 +114,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--time-limit-s", type=float)
     parser.add_argument("--every", type=int, default=1, help="evaluate every n-th checkpoint (and the last)")
     parser.add_argument("--resize-images", action="store_true", help="as vlacell eval --resize-images")
-    parser.add_argument("--chunk-request-threshold", help="as vlacell eval --chunk-request-threshold")
+    parser.add_argument("--chunk-request-threshold", type=eval_cli._fraction,
+                        help="as vlacell eval --chunk-request-threshold")  # fmt: skip
     return parser
 
 
@@ -135,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for flag, value in (("--only", args.only), ("--camera-size", args.camera_size),
                             ("--time-limit-s", args.time_limit_s),
                             ("--chunk-request-threshold", args.chunk_request_threshold)):  # fmt: skip
-            if value:
+            if value is not None and value != "":
                 eval_argv += [flag, str(value)]
         if args.resize_images:
             eval_argv.append("--resize-images")

@@ -91,8 +91,8 @@ def _cm(metres: float | None) -> str:
 
 def _approach_cells(summary: dict[str, Any]) -> list[str]:
     """The closest approach and the closed-near rate of an :func:`approach_summary`, as table cells."""
-    cm = summary.get("approach_cm")
-    if not summary.get("measured") or not cm:
+    cm = summary.get("approach_cm")  # None when no trial measured it
+    if not cm:
         return ["-", "-"]
     return [f"{cm['median']:.1f} [{cm['min']:.1f}-{cm['max']:.1f}]", _pct(summary["closed_near"])]
 
