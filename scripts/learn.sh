@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The learned-policy recipe in one command: demonstrations on the twin -> a LeRobot dataset -> lerobot-train
-# (ACT from scratch) -> a learning curve -> the paper suite's T1. Every step is resumable: re-running the script
-# goes on where it stopped (collect and eval resume; export and train are skipped when their output exists).
+# (ACT from scratch) -> a learning curve -> the paper suite (T1 first). Every step is resumable: re-running the script
+# goes on where it stopped (collect, train and eval resume; export is skipped when its output exists; a larger
+# STEPS trains the last run on).
 #   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 2 h on a 2-core CPU)
-#   EPISODES=20 STEPS=200 scripts/learn.sh /tmp/learn-small
-# Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-t1/. Nothing here is committed.
+#   EPISODES=20 STEPS=200 FULL_SUITE=0 scripts/learn.sh /tmp/learn-small   # T1 only at the end
+# Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-paper/. Nothing here is committed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="$(realpath -m "${1:-runs/learn}")"
@@ -14,6 +15,8 @@ save_every="${SAVE_EVERY:-1000}"
 batch="${BATCH:-8}"
 # the robot asks for the next chunk when this fraction of the last one is left: 0.9 re-plans every ~0.25 s
 threshold="${CHUNK_REQUEST_THRESHOLD:-0.9}"
+# 1: the whole paper suite at the end (T1 first); 0: T1 only
+full_suite="${FULL_SUITE:-1}"
 scripts/setup.sh dev robot camera policy recorder eval
 vlacell=".venv/bin/vlacell"
 mkdir -p "$out"
@@ -26,13 +29,21 @@ if [ ! -f "$out/dataset/meta/info.json" ]; then
     --camera top=observation.images.camera1 --camera wrist=observation.images.camera3
 fi
 
-if [ ! -d "$out/act/checkpoints/last" ]; then
+state="$out/act/checkpoints/last/training_state/training_step.json"
+if [ ! -f "$state" ]; then
   OMP_NUM_THREADS="${OMP_NUM_THREADS:-$(nproc)}" "$vlacell" train --dataset "$out/dataset" --out "$out/act" \
     --policy act --size cpu --steps "$steps" --save-every "$save_every" --batch-size "$batch" --workers 1 --chunk 20
+elif [ "$(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' "$state")" -lt "$steps" ]; then
+  # stopped before STEPS, or a larger STEPS than the run had: train on from the last checkpoint
+  OMP_NUM_THREADS="${OMP_NUM_THREADS:-$(nproc)}" "$vlacell" train --out "$out/act" --resume --steps "$steps"
 fi
 
 "$vlacell" learning-curve --run "$out/act" --suite docs/eval/t1-sample.yaml --out "$out/curve" --resize-images \
   --time-limit-s 30 --every 2 --chunk-request-threshold "$threshold"
-resume=(); [ -f "$out/eval-t1/trials.jsonl" ] && resume=(--resume)
-"$vlacell" eval --suite paper --only T1 --policy-path "$out/act/checkpoints/last/pretrained_model" \
-  --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --out "$out/eval-t1" "${resume[@]}"
+# the paper suite, T1 first (its figure comes in ~10 min), then T2-T9 into the same report (~80 min more)
+runs=(T1); [ "$full_suite" = 1 ] && runs+=("")
+for only in "${runs[@]}"; do
+  resume=(); [ -f "$out/eval-paper/trials.jsonl" ] && resume=(--resume)
+  "$vlacell" eval --suite paper ${only:+--only "$only"} --policy-path "$out/act/checkpoints/$(printf %06d "$steps")/pretrained_model" \
+    --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --out "$out/eval-paper" "${resume[@]}"
+done

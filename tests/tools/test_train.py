@@ -52,6 +52,36 @@ def test_extra_arguments_win_and_resume_goes_on_from_the_last_checkpoint(tmp_pat
     )
     assert resumed[1:] == [f"--config_path={tmp_path / 'checkpoints/last/pretrained_model/train_config.json'}",
                            "--resume=true"]  # fmt: skip
+    on = train.train_argv(
+        train._parser().parse_args(["--out", str(tmp_path), "--resume", "--steps", "9000"]), "cpu", "pyav"
+    )
+    assert on[1:] == [*resumed[1:], "--steps=9000"], "a finished run trains on to --steps in all"
+
+
+def finished_run(tmp_path: Path, step: int) -> Path:
+    """An ``--out`` as lerobot-train leaves it at ``step``: the last checkpoint's config and training step."""
+    ds = dataset(tmp_path)
+    last = tmp_path / "run" / "checkpoints" / "last"
+    (last / "pretrained_model").mkdir(parents=True)
+    (last / "training_state").mkdir()
+    (last / "pretrained_model" / "train_config.json").write_text(json.dumps({"dataset": {"root": str(ds)}}))
+    (last / "training_state" / "training_step.json").write_text(json.dumps({"step": step}))
+    return tmp_path / "run"
+
+
+@pytest.mark.parametrize(("steps", "code"), [("7000", 2), ("6999", 2), ("7001", 0), (None, 0)])
+def test_training_on_needs_more_steps_than_the_run_has(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], steps: str | None, code: int
+) -> None:
+    out = finished_run(tmp_path, 7000)
+    assert train.last_step(out) == 7000 and train.last_step(tmp_path / "none") is None
+    argv = ["--out", str(out), "--resume", "--print-only", *(["--steps", steps] if steps else [])]
+    assert train.main(argv) == code
+    captured = capsys.readouterr()
+    if code:
+        assert "is at step 7000 already: --steps more than 7000" in captured.err
+    else:
+        assert "--resume=true" in captured.out and ((f"--steps={steps}" in captured.out) == bool(steps))
 
 
 def test_every_checkpoint_gets_the_dataset_s_conventions_once(tmp_path: Path) -> None:

@@ -3,12 +3,15 @@ the chart written. (The loop test runs the whole command on real checkpoints.)""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from vlacell.tools.evaluation import cli
 from vlacell.tools.evaluation.curve import checkpoints, main, plot, point
+from vlacell.tools.evaluation.plan import load_suite
 
 
 def test_numbered_checkpoints_are_found_in_step_order_and_last_is_skipped(tmp_path: Path) -> None:
@@ -71,3 +74,28 @@ def test_a_point_carries_how_near_the_trials_came_and_the_chart_plots_it_below(t
     assert matplotlib.image.imread(both).shape[0] > 1.4 * matplotlib.image.imread(plain).shape[0], (
         "a second panel"
     )
+
+
+def test_a_finished_point_is_reused_only_with_the_same_settings(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model = tmp_path / "run" / "checkpoints" / "001000" / "pretrained_model"
+    model.mkdir(parents=True)
+    (model / "model.safetensors").write_bytes(b"x")
+    point_dir = tmp_path / "curve" / "001000"
+    point_dir.mkdir(parents=True)
+    suite = load_suite("smoke")
+    rows = [{"key": f"{t.id}#1", "trial": t.id, "test": t.test, "variant": t.variant, "rep": 1, "picked": i == 0,
+             "placed": i == 0, "taken": t.target or "green", "duration_s": 9.0, "wall_s": 9.0, "error": None}
+            for i, t in enumerate(suite.trials)]  # fmt: skip
+    (point_dir / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    ran = ["--suite", "smoke", "--policy-path", str(model), "--chunk-request-threshold", "0.5"]
+    settings = cli.outcome_settings(cli._parser().parse_args(ran), suite)
+    (point_dir / cli.SETTINGS_FILE).write_text(json.dumps({"settings": settings, "commands": ["first"]}))
+    curve = ["--run", str(tmp_path / "run"), "--suite", "smoke", "--out", str(tmp_path / "curve")]
+    assert main([*curve, "--chunk-request-threshold", "0.9"]) == 2
+    assert "chunk_request_threshold=0.5 (now 0.9)" in capsys.readouterr().err
+    assert not (tmp_path / "curve" / "curve.json").exists()
+    assert main([*curve, "--chunk-request-threshold", "0.5"]) == 0  # the same settings: nothing runs again
+    points = json.loads((tmp_path / "curve" / "curve.json").read_text())["points"]
+    assert [(p["step"], p["trials"], p["placed"]["k"]) for p in points] == [(1000, len(rows), 1)]

@@ -1,14 +1,19 @@
-"""The evaluation cell's launch plan, built from the options (no processes started)."""
+"""The evaluation cell's launch plan, built from the options, and what ``--resume`` accepts (no processes
+started)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from vlacell.tools.evaluation import cli
 from vlacell.tools.evaluation.plan import load_suite
 from vlacell.tools.evaluation.runner import EvalOptions, cell_plan
+
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_the_chunk_request_threshold_reaches_the_robot_and_is_left_out_by_default(tmp_path: Path) -> None:
@@ -31,3 +36,89 @@ def test_the_threshold_is_a_fraction(text: str, ok: bool, capsys: pytest.Capture
     with pytest.raises(SystemExit) as exit_info:
         cli._parser().parse_args(["--chunk-request-threshold", text])
     assert exit_info.value.code == 2 and "a fraction in [0, 1]" in capsys.readouterr().err
+
+
+def finished_run(out: Path, argv: list[str]) -> None:
+    """An ``--out`` as a run of ``argv`` over the smoke suite leaves it when every trial is done (nothing of it
+    runs again on ``--resume``, so no cell starts)."""
+    suite = load_suite("smoke")
+    out.mkdir()
+    rows = [{"key": f"{t.id}#1", "trial": t.id, "test": t.test, "variant": t.variant, "rep": 1, "picked": True,
+             "placed": True, "taken": t.target or "green", "correct": None, "correct_place": None,
+             "found_box": None, "duration_s": 12.0, "wall_s": 10.0, "mcap": f"/r/{i}.mcap", "error": None}
+            for i, t in enumerate(suite.trials)]  # fmt: skip
+    (out / "trials.jsonl").write_text("".join(json.dumps(row) + "\n" for row in rows))
+    settings = cli.outcome_settings(cli._parser().parse_args(argv), suite)
+    (out / cli.SETTINGS_FILE).write_text(
+        json.dumps({"settings": settings, "commands": ["vlacell eval first"]})
+    )
+
+
+BASE = ["--suite", "smoke", "--policy", "random", "--time-limit-s", "30"]
+
+
+@pytest.mark.parametrize(("other", "key"), [
+    (["--time-limit-s", "40"], "time_limit_s"),
+    (["--chunk-request-threshold", "0.9"], "chunk_request_threshold"),
+    (["--policy", "scripted"], "policy"),
+    (["--seed", "3"], "seed"),
+    (["--resize-images"], "resize_images"),
+    (["--camera-size", "320x240"], "camera_size"),
+    (["--no-lockstep"], "lockstep"),
+    (["--trials-per-case", "2"], "trials_per_case"),
+])  # fmt: skip
+def test_a_resume_with_settings_that_change_the_outcome_is_refused(
+    tmp_path: Path, other: list[str], key: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "eval"
+    finished_run(out, BASE)
+    before = (out / cli.SETTINGS_FILE).read_text()
+    assert cli.main([*BASE, *other, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{key}=" in err and "would mix two runs" in err, err
+    assert (out / cli.SETTINGS_FILE).read_text() == before and not (out / "report.md").exists()
+
+
+def test_a_resume_with_the_same_settings_goes_on_and_the_report_names_both_commands(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    finished_run(out, BASE)
+    # --only and --parallel choose what runs and how, not how a trial ends
+    assert cli.main([*BASE, "--only", "T1", "--parallel", "2", "--out", str(out), "--resume"]) == 0
+    kept = json.loads((out / cli.SETTINGS_FILE).read_text())
+    assert kept["commands"][0] == "vlacell eval first" and "--only T1" in kept["commands"][1]
+    report = (out / "report.md").read_text()
+    assert "one after the other into this directory: `vlacell eval first`, then `vlacell eval " in report
+
+
+def test_a_checkpoint_is_kept_as_its_absolute_path_and_an_edited_suite_is_another_suite(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ckpt").mkdir()
+    parse = cli._parser().parse_args
+    suite = load_suite("smoke")
+    relative = cli.outcome_settings(parse(["--policy-path", "ckpt"]), suite)
+    absolute = cli.outcome_settings(parse(["--policy-path", str(tmp_path / "ckpt")]), suite)
+    assert relative == absolute and relative["policy"] == str(tmp_path / "ckpt")
+    spec = yaml.safe_load((REPO / "docs/eval/t1-sample.yaml").read_text())
+    (tmp_path / "a.yaml").write_text(yaml.safe_dump(spec))
+    spec["time_limit_s"] = float(spec.get("time_limit_s", 40.0)) + 1.0
+    (tmp_path / "b.yaml").write_text(yaml.safe_dump(spec))
+    a, b = (cli.outcome_settings(parse([]), load_suite(str(tmp_path / n))) for n in ("a.yaml", "b.yaml"))
+    assert cli.changed_settings(a, b) == ["trials_sha256"]
+    assert cli.changed_settings(a, dict(a)) == [], "the same suite loaded twice is the same suite"
+    assert cli.changed_settings({}, a) == list(cli.OUTCOME_KEYS), "a key the old file lacks counts as changed"
+
+
+def test_an_unreadable_settings_file_is_refused_with_the_reason(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "eval"
+    finished_run(out, BASE)
+    (out / cli.SETTINGS_FILE).write_text('{"settings": {"suite": "sm')  # torn mid-write
+    assert cli.main([*BASE, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "eval.json is unreadable" in err and "Traceback" not in err, err
+    (out / cli.SETTINGS_FILE).write_text("[]")
+    assert cli.main([*BASE, "--out", str(out), "--resume"]) == 2
+    assert "not a JSON object" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
     vlacell train --dataset datasets/demos --out runs/act --policy act --steps 20000 --save-every 2000
     vlacell train --out runs/act --resume                          # after Ctrl-C or a crash: from the last checkpoint
+    vlacell train --out runs/act --resume --steps 30000            # train a finished run on, to 30000 steps in all
     vlacell train --dataset datasets/demos --out runs/act --print-only    # just the lerobot-train line
 
 This is a convenience, not a training loop: it builds the ``lerobot-train`` command line (printed first, so it
@@ -66,6 +67,7 @@ SIZES: dict[str, dict[str, list[str]]] = {
 }  # fmt: skip
 #: where lerobot-train keeps each checkpoint's policy
 CHECKPOINTS = "checkpoints"
+DEFAULT_STEPS = 20_000
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -75,7 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="lerobot-train's output directory")
     parser.add_argument("--policy", choices=tuple(SIZES), default="act")
     parser.add_argument("--size", choices=("tiny", "cpu", "default"), default="cpu")
-    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--steps", type=int,
+                        help=f"steps in all (default {DEFAULT_STEPS}; with --resume: the run's own, or more to "
+                             "train it on)")  # fmt: skip
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--save-every", type=int, default=2_000, help="checkpoint every this many steps")
     parser.add_argument(
@@ -119,7 +123,8 @@ def train_argv(args: argparse.Namespace, device: str, video_backend: str) -> lis
     """The whole ``lerobot-train`` command line for ``args``."""
     if args.resume:
         config = args.out / CHECKPOINTS / "last" / "pretrained_model" / "train_config.json"
-        return [lerobot_train(), f"--config_path={config}", "--resume=true", *args.extra]
+        steps = [f"--steps={args.steps}"] if args.steps is not None else []
+        return [lerobot_train(), f"--config_path={config}", "--resume=true", *steps, *args.extra]
     dataset = args.dataset.resolve()
     argv = [
         lerobot_train(),
@@ -133,7 +138,7 @@ def train_argv(args: argparse.Namespace, device: str, video_backend: str) -> lis
         f"--policy.n_action_steps={args.chunk}",
         *SIZES[args.policy][args.size],
         f"--output_dir={args.out.resolve()}",
-        f"--steps={args.steps}",
+        f"--steps={args.steps or DEFAULT_STEPS}",
         f"--batch_size={args.batch_size}",
         f"--save_freq={args.save_every}",
         f"--log_freq={max(1, min(100, args.save_every // 10))}",
@@ -194,6 +199,18 @@ def stamp_checkpoints(out: Path, conventions: Path) -> list[Path]:
     return stamped
 
 
+def last_step(out: Path) -> int | None:
+    """The step of the last checkpoint of a run in ``out`` (lerobot-train's ``training_step.json``), or None."""
+    import json
+
+    state = out / CHECKPOINTS / "last" / "training_state" / "training_step.json"
+    try:
+        step = json.loads(state.read_text()).get("step")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return step if isinstance(step, int) else None
+
+
 def _dataset_of(out: Path) -> Path | None:
     """The dataset root a run in ``out`` trains on (its last checkpoint's train_config.json)."""
     import json
@@ -220,6 +237,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         dataset = _dataset_of(args.out)
         if dataset is None:
             say(f"vlacell train: nothing to resume in {args.out} (no checkpoints/last)", err=True)
+            return 2
+        reached = last_step(args.out)
+        if args.steps is not None and reached is not None and args.steps <= reached:
+            say(f"vlacell train: the run in {args.out} is at step {reached} already: --steps more than {reached} "
+                "trains it on", err=True)  # fmt: skip
             return 2
     else:
         if args.dataset is None or not (args.dataset / "meta" / "info.json").is_file():

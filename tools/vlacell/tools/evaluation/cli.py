@@ -4,6 +4,11 @@ through real cells on the twin and write the report.
     vlacell eval --suite smoke --out eval-smoke
     vlacell eval --suite paper --policy-path checkpoints/last/pretrained_model --out eval-paper
     vlacell eval --suite paper --out eval-paper --resume          # after Ctrl-C: the trials left
+    vlacell eval --suite paper --only T1 --out e && vlacell eval --suite paper --out e --resume  # T1 first
+
+``--out`` keeps the settings that decide a trial's outcome in ``eval.json`` (:data:`OUTCOME_KEYS`: the suite's
+trials, the policy, the limits, the cameras, the robot's re-planning); ``--resume`` with other settings is
+refused, so one report never mixes two runs. ``--only`` and ``--parallel`` may change between runs.
 
 Exit status: 0 when every trial ran (whatever it scored), 1 when some could not run or a cell did not start,
 2 for bad arguments, 130 when interrupted (the finished trials are kept; ``--resume`` goes on).
@@ -13,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
 import json
 import math
 import shlex
@@ -24,10 +30,32 @@ from pathlib import Path
 from typing import Any
 
 from vlacell.tools.cli import say
-from vlacell.tools.evaluation.plan import SuiteError, load_suite
+from vlacell.tools.evaluation.plan import Suite, SuiteError, load_suite
 from vlacell.tools.evaluation.report import build, place_rate, write_report
 from vlacell.tools.evaluation.runner import EvalError, EvalOptions, read_done, run_jobs
 from vlacell.tools.stopping import stop_like_ctrl_c
+
+#: the settings of ``eval.json`` that decide a trial's outcome: ``--resume`` refuses other values
+OUTCOME_KEYS = ("suite", "trials_sha256", "policy", "seed", "trials_per_case", "time_limit_s", "camera_size",
+                "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold")  # fmt: skip
+SETTINGS_FILE = "eval.json"
+
+
+def outcome_settings(args: argparse.Namespace, suite: Suite) -> dict[str, Any]:
+    """The :data:`OUTCOME_KEYS` of a parsed command line, as JSON values (a checkpoint as its absolute path, the
+    suite's expanded trials as a digest, so an edited suite file counts as another suite)."""
+    trials = json.dumps([t.model_dump(mode="json") for t in suite.trials], sort_keys=True)
+    return {"suite": suite.spec.name, "trials_sha256": hashlib.sha256(trials.encode()).hexdigest(),
+            "policy": str(args.policy_path.resolve()) if args.policy_path else args.policy, "seed": args.seed,
+            "trials_per_case": args.trials_per_case, "time_limit_s": args.time_limit_s,
+            "camera_size": list(args.camera_size) if args.camera_size else None, "lockstep": not args.no_lockstep,
+            "lockstep_budget_ms": args.lockstep_budget_ms, "resize_images": args.resize_images,
+            "chunk_request_threshold": args.chunk_request_threshold}  # fmt: skip
+
+
+def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """The :data:`OUTCOME_KEYS` whose values differ, in that order (a key missing from ``before`` differs)."""
+    return [key for key in OUTCOME_KEYS if key not in before or before[key] != now[key]]
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -101,6 +129,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if results.exists() and not args.resume:
         say(f"vlacell eval: {results} exists: --resume to go on, or another --out", err=True)
         return 2
+    settings_path, settings = out / SETTINGS_FILE, outcome_settings(args, suite)
+    command = "vlacell eval " + shlex.join(list(sys.argv[1:] if argv is None else argv))
+    commands = [command]
+    if args.resume and settings_path.exists():
+        try:
+            kept = json.loads(settings_path.read_text())
+            if not isinstance(kept, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            say(f"vlacell eval: {settings_path} is unreadable ({exc}): the settings the finished trials ran "
+                "with are unknown; restore it, or another --out", err=True)  # fmt: skip
+            return 2
+        if changed := changed_settings(kept.get("settings", {}), settings):
+            was = ", ".join(f"{k}={kept.get('settings', {}).get(k)!r} (now {settings[k]!r})" for k in changed)
+            say(f"vlacell eval: --resume with other settings than {settings_path} would mix two runs in one "
+                f"report: {was}. Use those, or another --out", err=True)  # fmt: skip
+            return 2
+        commands = [*kept.get("commands", []), command]
     options = EvalOptions(suite=suite, out=out, policy=args.policy, policy_path=args.policy_path,
                           trials_per_case=args.trials_per_case, seed=args.seed, parallel=args.parallel,
                           resume=args.resume, time_limit_s=args.time_limit_s, camera_size=args.camera_size,
@@ -109,6 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           resize_images=args.resize_images,
                           chunk_request_threshold=args.chunk_request_threshold)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
+    settings_path.write_text(json.dumps({"settings": settings, "commands": commands}, indent=2))
     done = read_done(results)
     jobs = [job for job in options.jobs() if job.key not in done]
     say(f"suite {suite.spec.name}: {len(options.jobs())} trial(s), {len(done)} done before, {len(jobs)} to run; "
@@ -137,7 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # cell seconds per host second of each trial (resets and episode start / stop included)
     factors = [r["duration_s"] / r["wall_s"] for r in rows if r.get("wall_s") and r.get("duration_s")]
     meta = {"policy": str(args.policy_path) if args.policy_path else args.policy, "seed": args.seed,
-            "command": "vlacell eval " + shlex.join(list(sys.argv[1:] if argv is None else argv)),
+            "command": command, "commands": commands,
             "trials_run": len(rows), "wall_s": round(sum(float(r.get("wall_s") or 0) for r in rows), 1),
             "this_run_wall_s": round(time.monotonic() - started, 1),
             "rtf_median": round(statistics.median(factors), 2) if factors else None,

@@ -5,9 +5,10 @@
 
 For each ``RUN/checkpoints/<step>/pretrained_model`` (``lerobot-train``'s layout; ``last`` is a link and is
 skipped), ``vlacell eval`` runs into ``OUT/<step>/`` (resumable: finished trials are kept, a finished
-checkpoint is not run again), then ``OUT/curve.json`` (per step: trials, pick and place with their 95 % Wilson
-intervals, and how near the policy came: the median closest approach of the TCP to the cube and the trials whose
-gripper closed within 3 cm of it) and ``OUT/curve.png`` (rates above, approach below) are written. Exit status:
+checkpoint is not run again, and one evaluated with other settings stops the curve with eval's reason), then
+``OUT/curve.json`` (per step: trials, pick and place with their 95 % Wilson intervals, and how near the policy
+came: the median closest approach of the TCP to the cube and the trials whose gripper closed within 3 cm of it)
+and ``OUT/curve.png`` (rates above, approach below) are written. Exit status:
 0 when every checkpoint was evaluated, 1 when one could not be, 2 for bad arguments.
 """
 
@@ -140,15 +141,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 eval_argv += [flag, str(value)]
         if args.resize_images:
             eval_argv.append("--resize-images")
-        finished = (out / "report.json").is_file()
         if (out / "trials.jsonl").exists():
+            # a finished point runs nothing again, but eval refuses it when its settings were other ones
             eval_argv.append("--resume")
-        if not finished:
-            say(f"checkpoint {step}: vlacell eval {' '.join(eval_argv)}")
-            code = eval_cli.main(eval_argv)
-            if code == 130:
-                return 130
-            status = status or (1 if code else 0)
+        say(f"checkpoint {step}: vlacell eval {' '.join(eval_argv)}")
+        code = eval_cli.main(eval_argv)
+        if code in (2, 130):  # bad arguments (eval said why), or interrupted
+            return code
+        status = status or (1 if code else 0)
         points.append(point(step, list(read_done(out / "trials.jsonl").values())))
         last = points[-1]
         cm = last["approach"]["approach_cm"]

@@ -97,6 +97,16 @@ def _approach_cells(summary: dict[str, Any]) -> list[str]:
     return [f"{cm['median']:.1f} [{cm['min']:.1f}-{cm['max']:.1f}]", _pct(summary["closed_near"])]
 
 
+def _commands(meta: dict[str, Any]) -> str:
+    """The report's command line, or its command lines in order when ``--resume`` went on from another run."""
+    commands = meta.get("commands") or [meta.get("command")]
+    if len(commands) == 1:
+        return f"- command: `{commands[0]}`"
+    return (
+        f"- commands, one after the other into this directory: {', then '.join(f'`{c}`' for c in commands)}"
+    )
+
+
 def markdown(report: dict[str, Any]) -> str:
     """``report.md``: the aggregates, then a table per test, then the trials."""
     meta = report["meta"]
@@ -104,7 +114,7 @@ def markdown(report: dict[str, Any]) -> str:
              f"- policy: {meta.get('policy')}; trials: {meta.get('trials_run')} run, {len(report['errors'])} "
              f"failed to run; host time in trials {meta.get('wall_s', 0) / 60:.1f} min; cell seconds per host "
              f"second (median per trial, resets included) {meta.get('rtf_median')}",
-             f"- command: `{meta.get('command')}`",
+             _commands(meta),
              f"- rates in % with their 95 % Wilson interval [low-high]; the reference's figures "
              f"({report['reference_source']}) beside ours", "",
              "## Aggregates (as the paper: ID = T1, T3, T4; OOD = T2, T5, T8, T9)", "",
