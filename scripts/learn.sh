@@ -5,7 +5,8 @@
 # STEPS trains the last run on).
 #   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 2 h on a 2-core CPU)
 #   EPISODES=20 STEPS=200 FULL_SUITE=0 scripts/learn.sh /tmp/learn-small   # T1 only at the end
-# Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-paper/. Nothing here is committed.
+# Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-paper-<step>/. Nothing here is
+# committed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="$(realpath -m "${1:-runs/learn}")"
@@ -30,20 +31,24 @@ if [ ! -f "$out/dataset/meta/info.json" ]; then
 fi
 
 state="$out/act/checkpoints/last/training_state/training_step.json"
+reached() { python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' "$state"; }
 if [ ! -f "$state" ]; then
   OMP_NUM_THREADS="${OMP_NUM_THREADS:-$(nproc)}" "$vlacell" train --dataset "$out/dataset" --out "$out/act" \
     --policy act --size cpu --steps "$steps" --save-every "$save_every" --batch-size "$batch" --workers 1 --chunk 20
-elif [ "$(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' "$state")" -lt "$steps" ]; then
+elif [ "$(reached)" -lt "$steps" ]; then
   # stopped before STEPS, or a larger STEPS than the run had: train on from the last checkpoint
   OMP_NUM_THREADS="${OMP_NUM_THREADS:-$(nproc)}" "$vlacell" train --out "$out/act" --resume --steps "$steps"
 fi
 
 "$vlacell" learning-curve --run "$out/act" --suite docs/eval/t1-sample.yaml --out "$out/curve" --resize-images \
   --time-limit-s 30 --every 2 --chunk-request-threshold "$threshold"
-# the paper suite, T1 first (its figure comes in ~10 min), then T2-T9 into the same report (~80 min more)
+# the paper suite on the last checkpoint, T1 first (its figure comes in ~10 min), then T2-T9 into the same
+# report (~80 min more); one directory per checkpoint, so training on later starts a new report
+step="$(printf %06d "$(reached)")"
 runs=(T1); [ "$full_suite" = 1 ] && runs+=("")
 for only in "${runs[@]}"; do
-  resume=(); [ -f "$out/eval-paper/trials.jsonl" ] && resume=(--resume)
-  "$vlacell" eval --suite paper ${only:+--only "$only"} --policy-path "$out/act/checkpoints/$(printf %06d "$steps")/pretrained_model" \
-    --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --out "$out/eval-paper" "${resume[@]}"
+  resume=(); [ -f "$out/eval-paper-$step/trials.jsonl" ] && resume=(--resume)
+  "$vlacell" eval --suite paper ${only:+--only "$only"} --policy-path "$out/act/checkpoints/$step/pretrained_model" \
+    --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --out "$out/eval-paper-$step" \
+    "${resume[@]}"
 done

@@ -118,6 +118,9 @@ def test_random_actions_fail_and_an_interrupted_run_resumes(tmp_path: Path) -> N
     final = rows(out)
     assert len(final) == 4 and {r["key"] for r in kept} <= {r["key"] for r in final}
     assert len({r["key"] for r in final}) == 4, "no trial ran twice"
+    commands = json.loads((out / "eval.json").read_text())["commands"]
+    assert len(commands) == 2 and commands[1].endswith("--resume"), commands
+    assert "one after the other into this directory" in (out / "report.md").read_text()
     assert sum(r["placed"] for r in final) == 0, [(r["key"], r["placed"]) for r in final]
     approach = sorted(r["approach_m"] for r in final)
     # random actions do not home in on the cube (the expert comes within 1 cm)

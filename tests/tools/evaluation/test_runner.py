@@ -55,39 +55,60 @@ def finished_run(out: Path, argv: list[str]) -> None:
 
 
 BASE = ["--suite", "smoke", "--policy", "random", "--time-limit-s", "30"]
+CHECKPOINT = ["--suite", "smoke", "--policy-path", "/ckpt", "--time-limit-s", "30"]
 
 
-@pytest.mark.parametrize(("other", "key"), [
-    (["--time-limit-s", "40"], "time_limit_s"),
-    (["--chunk-request-threshold", "0.9"], "chunk_request_threshold"),
-    (["--policy", "scripted"], "policy"),
-    (["--seed", "3"], "seed"),
-    (["--resize-images"], "resize_images"),
-    (["--camera-size", "320x240"], "camera_size"),
-    (["--no-lockstep"], "lockstep"),
-    (["--trials-per-case", "2"], "trials_per_case"),
+@pytest.mark.parametrize(("first", "other", "key"), [
+    (BASE, ["--time-limit-s", "40"], "time_limit_s"),
+    (BASE, ["--chunk-request-threshold", "0.9"], "chunk_request_threshold"),
+    (BASE, ["--policy", "scripted"], "policy"),
+    (BASE, ["--seed", "3"], "seed"),
+    (CHECKPOINT, ["--resize-images"], "resize_images"),
+    (BASE, ["--camera-size", "320x240"], "camera_size"),
+    (BASE, ["--no-lockstep"], "lockstep"),
+    (BASE, ["--lockstep-budget-ms", "50"], "lockstep_budget_ms"),
+    (BASE, ["--trials-per-case", "2"], "trials_per_case"),
+    ([*BASE, "--no-lockstep"], ["--parallel", "2"], "parallel"),  # paced to wall time, cells share the cores
 ])  # fmt: skip
 def test_a_resume_with_settings_that_change_the_outcome_is_refused(
-    tmp_path: Path, other: list[str], key: str, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, first: list[str], other: list[str], key: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "eval"
-    finished_run(out, BASE)
+    finished_run(out, first)
     before = (out / cli.SETTINGS_FILE).read_text()
-    assert cli.main([*BASE, *other, "--out", str(out), "--resume"]) == 2
+    assert cli.main([*first, *other, "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err
     assert f"{key}=" in err and "would mix two runs" in err, err
     assert (out / cli.SETTINGS_FILE).read_text() == before and not (out / "report.md").exists()
 
 
-def test_a_resume_with_the_same_settings_goes_on_and_the_report_names_both_commands(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("first", "other"), [
+    (BASE, ["--only", "T1", "--parallel", "2"]),  # what runs, and how many cells in lockstep
+    (CHECKPOINT, ["--seed", "3"]),  # the seed is the random policy's
+    (BASE, ["--resize-images"]),  # resizing is for a checkpoint's images
+])  # fmt: skip
+def test_a_resume_with_the_same_outcome_settings_goes_on_and_the_report_names_both_commands(
+    tmp_path: Path, first: list[str], other: list[str]
+) -> None:
+    out = tmp_path / "eval"
+    finished_run(out, first)
+    # a positive control for the refusals above: every trial is done, so the report is all that is written
+    assert cli.main([*first, *other, "--out", str(out), "--resume"]) == 0
+    kept = json.loads((out / cli.SETTINGS_FILE).read_text())
+    assert kept["commands"] == ["vlacell eval first"], "a resume that runs nothing adds no command"
+    assert (out / "report.md").is_file()
+
+
+def test_a_directory_from_before_the_settings_file_resumes_with_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "eval"
     finished_run(out, BASE)
-    # --only and --parallel choose what runs and how, not how a trial ends
-    assert cli.main([*BASE, "--only", "T1", "--parallel", "2", "--out", str(out), "--resume"]) == 0
-    kept = json.loads((out / cli.SETTINGS_FILE).read_text())
-    assert kept["commands"][0] == "vlacell eval first" and "--only T1" in kept["commands"][1]
-    report = (out / "report.md").read_text()
-    assert "one after the other into this directory: `vlacell eval first`, then `vlacell eval " in report
+    (out / cli.SETTINGS_FILE).unlink()
+    assert cli.main([*BASE, "--out", str(out), "--resume"]) == 0
+    assert "eval.json is missing" in capsys.readouterr().err
+    kept = json.loads((out / cli.SETTINGS_FILE).read_text())  # from now on, these are checked
+    assert kept["settings"]["time_limit_s"] == 30.0 and len(kept["commands"]) == 1
 
 
 def test_a_checkpoint_is_kept_as_its_absolute_path_and_an_edited_suite_is_another_suite(
@@ -99,7 +120,7 @@ def test_a_checkpoint_is_kept_as_its_absolute_path_and_an_edited_suite_is_anothe
     suite = load_suite("smoke")
     relative = cli.outcome_settings(parse(["--policy-path", "ckpt"]), suite)
     absolute = cli.outcome_settings(parse(["--policy-path", str(tmp_path / "ckpt")]), suite)
-    assert relative == absolute and relative["policy"] == str(tmp_path / "ckpt")
+    assert relative == absolute and relative["policy"] == str((tmp_path / "ckpt").resolve())
     spec = yaml.safe_load((REPO / "docs/eval/t1-sample.yaml").read_text())
     (tmp_path / "a.yaml").write_text(yaml.safe_dump(spec))
     spec["time_limit_s"] = float(spec.get("time_limit_s", 40.0)) + 1.0
@@ -119,6 +140,8 @@ def test_an_unreadable_settings_file_is_refused_with_the_reason(
     assert cli.main([*BASE, "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err
     assert "eval.json is unreadable" in err and "Traceback" not in err, err
-    (out / cli.SETTINGS_FILE).write_text("[]")
-    assert cli.main([*BASE, "--out", str(out), "--resume"]) == 2
-    assert "not a JSON object" in capsys.readouterr().err
+    for bad in ("[]", '{"settings": []}', '{"settings": {}, "commands": "vlacell eval"}'):
+        (out / cli.SETTINGS_FILE).write_text(bad)
+        assert cli.main([*BASE, "--out", str(out), "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert "eval.json is unreadable" in err and "Traceback" not in err, (bad, err)

@@ -8,7 +8,8 @@ through real cells on the twin and write the report.
 
 ``--out`` keeps the settings that decide a trial's outcome in ``eval.json`` (:data:`OUTCOME_KEYS`: the suite's
 trials, the policy, the limits, the cameras, the robot's re-planning); ``--resume`` with other settings is
-refused, so one report never mixes two runs. ``--only`` and ``--parallel`` may change between runs.
+refused, so one report never mixes two runs. ``--only`` may change between runs, and ``--parallel`` in lockstep.
+A directory from before ``eval.json`` resumes with a warning (its trials' settings cannot be checked).
 
 Exit status: 0 when every trial ran (whatever it scored), 1 when some could not run or a cell did not start,
 2 for bad arguments, 130 when interrupted (the finished trials are kept; ``--resume`` goes on).
@@ -21,6 +22,7 @@ import asyncio
 import hashlib
 import json
 import math
+import os
 import shlex
 import statistics
 import sys
@@ -37,25 +39,62 @@ from vlacell.tools.stopping import stop_like_ctrl_c
 
 #: the settings of ``eval.json`` that decide a trial's outcome: ``--resume`` refuses other values
 OUTCOME_KEYS = ("suite", "trials_sha256", "policy", "seed", "trials_per_case", "time_limit_s", "camera_size",
-                "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold")  # fmt: skip
+                "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold", "parallel")  # fmt: skip
 SETTINGS_FILE = "eval.json"
 
 
 def outcome_settings(args: argparse.Namespace, suite: Suite) -> dict[str, Any]:
-    """The :data:`OUTCOME_KEYS` of a parsed command line, as JSON values (a checkpoint as its absolute path, the
-    suite's expanded trials as a digest, so an edited suite file counts as another suite)."""
+    """The :data:`OUTCOME_KEYS` of a parsed command line, as JSON values: a checkpoint as its absolute path, the
+    suite's expanded trials as a digest (an edited suite file counts as another suite); ``None`` where a setting
+    cannot change this run's outcome (the seed but for random actions, ``--resize-images`` without a checkpoint,
+    ``--parallel`` in lockstep, where the twin's time waits for every cell)."""
     trials = json.dumps([t.model_dump(mode="json") for t in suite.trials], sort_keys=True)
     return {"suite": suite.spec.name, "trials_sha256": hashlib.sha256(trials.encode()).hexdigest(),
-            "policy": str(args.policy_path.resolve()) if args.policy_path else args.policy, "seed": args.seed,
+            "policy": str(args.policy_path.resolve()) if args.policy_path else args.policy,
+            "seed": args.seed if args.policy_path is None and args.policy == "random" else None,
             "trials_per_case": args.trials_per_case, "time_limit_s": args.time_limit_s,
             "camera_size": list(args.camera_size) if args.camera_size else None, "lockstep": not args.no_lockstep,
-            "lockstep_budget_ms": args.lockstep_budget_ms, "resize_images": args.resize_images,
-            "chunk_request_threshold": args.chunk_request_threshold}  # fmt: skip
+            "lockstep_budget_ms": args.lockstep_budget_ms,
+            "resize_images": args.resize_images if args.policy_path else None,
+            "chunk_request_threshold": args.chunk_request_threshold,
+            "parallel": args.parallel if args.no_lockstep else None}  # fmt: skip
 
 
 def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
     """The :data:`OUTCOME_KEYS` whose values differ, in that order (a key missing from ``before`` differs)."""
     return [key for key in OUTCOME_KEYS if key not in before or before[key] != now[key]]
+
+
+class SettingsMismatch(Exception):
+    """A resumed ``--out``'s ``eval.json`` is unreadable, or its settings are not this command's."""
+
+
+def earlier_commands(path: Path, settings: dict[str, Any]) -> list[str]:
+    """The commands that wrote into a resumed ``--out`` before, from its ``eval.json`` at ``path``. Raises
+    :class:`SettingsMismatch` (the message says what differs) when the file is unreadable or its settings differ
+    from ``settings``."""
+    try:
+        kept = json.loads(path.read_text())
+        if not isinstance(kept, dict) or not isinstance(kept.get("settings"), dict):
+            raise ValueError("not a JSON object with a settings object")
+        commands = kept.get("commands", [])
+        if not isinstance(commands, list) or not all(isinstance(c, str) for c in commands):
+            raise ValueError("its commands are not a list of strings")
+    except (OSError, ValueError) as exc:
+        raise SettingsMismatch(f"{path} is unreadable ({exc}): the settings the finished trials ran with are "
+                               "unknown; restore it, or another --out") from exc  # fmt: skip
+    if changed := changed_settings(kept["settings"], settings):
+        was = ", ".join(f"{k}={kept['settings'].get(k)!r} (now {settings[k]!r})" for k in changed)
+        raise SettingsMismatch(f"--resume with other settings than {path} would mix two runs in one report: "
+                               f"{was}. Use those, or another --out")  # fmt: skip
+    return commands
+
+
+def write_settings(path: Path, settings: dict[str, Any], commands: list[str]) -> None:
+    """``eval.json`` replaced whole (a temporary file renamed over it), so a crash never leaves half of it."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps({"settings": settings, "commands": commands}, indent=2))
+    os.replace(partial, path)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -131,22 +170,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     settings_path, settings = out / SETTINGS_FILE, outcome_settings(args, suite)
     command = "vlacell eval " + shlex.join(list(sys.argv[1:] if argv is None else argv))
-    commands = [command]
+    before: list[str] = []
     if args.resume and settings_path.exists():
         try:
-            kept = json.loads(settings_path.read_text())
-            if not isinstance(kept, dict):
-                raise ValueError("not a JSON object")
-        except ValueError as exc:
-            say(f"vlacell eval: {settings_path} is unreadable ({exc}): the settings the finished trials ran "
-                "with are unknown; restore it, or another --out", err=True)  # fmt: skip
+            before = earlier_commands(settings_path, settings)
+        except SettingsMismatch as exc:
+            say(f"vlacell eval: {exc}", err=True)
             return 2
-        if changed := changed_settings(kept.get("settings", {}), settings):
-            was = ", ".join(f"{k}={kept.get('settings', {}).get(k)!r} (now {settings[k]!r})" for k in changed)
-            say(f"vlacell eval: --resume with other settings than {settings_path} would mix two runs in one "
-                f"report: {was}. Use those, or another --out", err=True)  # fmt: skip
-            return 2
-        commands = [*kept.get("commands", []), command]
+    elif args.resume and results.exists():
+        say(f"warning: {settings_path} is missing (a directory from before eval recorded its settings): the "
+            "finished trials' settings cannot be checked; going on with these", err=True)  # fmt: skip
     options = EvalOptions(suite=suite, out=out, policy=args.policy, policy_path=args.policy_path,
                           trials_per_case=args.trials_per_case, seed=args.seed, parallel=args.parallel,
                           resume=args.resume, time_limit_s=args.time_limit_s, camera_size=args.camera_size,
@@ -155,9 +188,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                           resize_images=args.resize_images,
                           chunk_request_threshold=args.chunk_request_threshold)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    settings_path.write_text(json.dumps({"settings": settings, "commands": commands}, indent=2))
     done = read_done(results)
     jobs = [job for job in options.jobs() if job.key not in done]
+    # a resume that runs nothing (a learning curve passing a finished point) leaves the list as it was
+    commands = [*before, command] if jobs or not before else before
+    write_settings(settings_path, settings, commands)
     say(f"suite {suite.spec.name}: {len(options.jobs())} trial(s), {len(done)} done before, {len(jobs)} to run; "
         f"results in {out}")  # fmt: skip
     started = time.monotonic()

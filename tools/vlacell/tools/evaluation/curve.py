@@ -9,7 +9,8 @@ checkpoint is not run again, and one evaluated with other settings stops the cur
 ``OUT/curve.json`` (per step: trials, pick and place with their 95 % Wilson intervals, and how near the policy
 came: the median closest approach of the TCP to the cube and the trials whose gripper closed within 3 cm of it)
 and ``OUT/curve.png`` (rates above, approach below) are written. Exit status:
-0 when every checkpoint was evaluated, 1 when one could not be, 2 for bad arguments.
+0 when every checkpoint was evaluated, 1 when one could not be, 2 for bad arguments (eval's too: a point
+evaluated with other settings), 130 when interrupted (``vlacell learning-curve`` again goes on).
 """
 
 from __future__ import annotations
