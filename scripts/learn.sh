@@ -3,7 +3,7 @@
 # (ACT from scratch) -> a learning curve -> the paper suite (T1 first). Every step is resumable: re-running the script
 # goes on where it stopped (collect, train and eval resume; export is skipped when its output exists; a larger
 # STEPS trains the last run on).
-#   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 2 h on a 2-core CPU)
+#   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 3.5 h on a 2-core CPU)
 #   EPISODES=20 STEPS=200 FULL_SUITE=0 scripts/learn.sh /tmp/learn-small   # T1 only at the end
 # Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-paper-<step>/. Nothing here is
 # committed.
