@@ -3,7 +3,7 @@
 # (ACT from scratch) -> a learning curve -> the paper suite (T1 first). Every step is resumable: re-running the script
 # goes on where it stopped (collect, train and eval resume; export is skipped when its output exists; a larger
 # STEPS trains the last run on).
-#   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 3.5 h on a 2-core CPU)
+#   scripts/learn.sh                 # the full-scale run of BENCHMARKS.md (about 4.5 h on a 2-core CPU)
 #   EPISODES=20 STEPS=200 FULL_SUITE=0 scripts/learn.sh /tmp/learn-small   # T1 only at the end
 # Outputs under $1 (default runs/learn): demos/, dataset/, act/, curve/, eval-paper-<step>/. Nothing here is
 # committed.
@@ -18,6 +18,9 @@ batch="${BATCH:-8}"
 threshold="${CHUNK_REQUEST_THRESHOLD:-0.9}"
 # 1: the whole paper suite at the end (T1 first); 0: T1 only
 full_suite="${FULL_SUITE:-1}"
+# exact: every chunk request holds the twin's time until its answer (a scene gives one outcome); overlap: the
+# policy computes while the twin runs on (what runs before 2026-12-24 used: set it to resume one of those)
+lockstep="${LOCKSTEP_MODE:-exact}"
 scripts/setup.sh dev robot camera policy recorder eval
 vlacell=".venv/bin/vlacell"
 mkdir -p "$out"
@@ -41,7 +44,7 @@ elif [ "$(reached)" -lt "$steps" ]; then
 fi
 
 "$vlacell" learning-curve --run "$out/act" --suite docs/eval/t1-sample.yaml --out "$out/curve" --resize-images \
-  --time-limit-s 30 --every 2 --chunk-request-threshold "$threshold"
+  --time-limit-s 30 --every 2 --chunk-request-threshold "$threshold" --lockstep-mode "$lockstep"
 # the paper suite on the last checkpoint, T1 first (its figure comes in ~10 min), then T2-T9 into the same
 # report (~80 min more); one directory per checkpoint, so training on later starts a new report
 step="$(printf %06d "$(reached)")"
@@ -49,6 +52,7 @@ runs=(T1); [ "$full_suite" = 1 ] && runs+=("")
 for only in "${runs[@]}"; do
   resume=(); [ -f "$out/eval-paper-$step/trials.jsonl" ] && resume=(--resume)
   "$vlacell" eval --suite paper ${only:+--only "$only"} --policy-path "$out/act/checkpoints/$step/pretrained_model" \
-    --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --out "$out/eval-paper-$step" \
+    --resize-images --time-limit-s 30 --chunk-request-threshold "$threshold" --lockstep-mode "$lockstep" \
+    --out "$out/eval-paper-$step" \
     "${resume[@]}"
 done

@@ -457,3 +457,52 @@ async def test_the_wait_for_a_fresh_frame_set_is_bounded(cell: str) -> None:
         chunk = await harness.chunk(10)  # no new frame set comes: the old one is served after the bound
         assert chunk.observation_stamp_ns == old and harness.service.fresh_timeouts == 1
         assert 0.09 < time.monotonic() - started < 2.0
+
+
+def exact_request(harness: Harness, stamp_ns: int) -> None:
+    """The twin in exact lockstep asks: hold at ``stamp_ns``, answer from the observation of that instant."""
+    pub = harness.pubs["request"]
+    pub.put(ChunkRequest(header=pub.header(stamp_ns=stamp_ns), remaining_steps=0, remaining_s=0.0,
+                         last_chunk_stamp_ns=0, observe_at_stamp=True))  # fmt: skip
+
+
+async def test_an_exact_request_is_answered_from_the_observation_at_its_instant(cell: str) -> None:
+    """Frames captured before the request's stamp are not served, however new they arrived; the first set
+    captured at or after it is, and nothing else: with no request standing, no chunk goes out."""
+    settings = PolicySettings(cell=cell, http_port=0, runner={"type": "random", "chunk_size": 30},
+                              retry_interval_ms=50, exact_frame_wait_s=0.4)  # fmt: skip
+    async with make_harness(settings) as harness:
+        before = harness.inputs()
+        # the robot says it runs exact lockstep before any request came: not even a first episode's retry
+        # loop sends a chunk unasked
+        info = harness.bus.publisher(ROBOT_INFO)
+        await info.wait_matched(timeout_s=10)
+        info.put(RobotInfo(header=info.header(), backend="mujoco", action_mapping=ActionMapping(),
+                           action_names=REFERENCE_ACTION_NAMES, control_period_s=0.008,
+                           lockstep_exact=True))  # fmt: skip
+        await asyncio.sleep(0.2)
+        harness.episode(EpisodeEventKind.STARTED)
+        await asyncio.sleep(0.1)
+        at = time.time_ns()
+        exact_request(harness, at)
+        await harness.no_chunk(0.8)  # the newest frames predate the instant: waited, then rejected
+        assert harness.service.rejections["no_observation_at_request"] >= 1, harness.service.rejections
+        assert before < at
+        after = harness.inputs()  # captured after the instant: the answer
+        chunk = await harness.chunk(10)
+        assert chunk.observation_stamp_ns == after >= at
+        harness.inputs()
+        await harness.no_chunk(0.5)  # answered: fresh frames alone make no chunk, nor does the retry loop
+        exact_request(harness, at)  # a re-ask of the answered instant (it crossed the answer): dropped
+        await harness.no_chunk(0.5)
+        harness.episode(EpisodeEventKind.STOPPED)
+        harness.episode(
+            EpisodeEventKind.STARTED
+        )  # a new episode with no chunk yet: the retry loop would serve
+        harness.inputs()
+        await harness.no_chunk(0.5)
+        later = time.time_ns()
+        exact_request(harness, later)
+        newest = harness.inputs()
+        chunk = await harness.chunk(10)  # the positive control: a request is answered
+        assert chunk.observation_stamp_ns == newest >= later

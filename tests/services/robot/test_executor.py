@@ -55,7 +55,7 @@ def test_a_chunk_wholly_in_the_past_queues_nothing_and_counts_every_step() -> No
     assert ex.due(int(stamps[-1]) + P) is None
 
 
-@pytest.mark.parametrize("strategy", list(MergeStrategy), ids=lambda s: s.value)
+@pytest.mark.parametrize("strategy", list(WEIGHTS), ids=lambda s: s.value)
 def test_overlapping_chunks_merge_with_the_strategy(strategy: MergeStrategy) -> None:
     ex = ActionExecutor(strategy)
     old_stamps, old = chunk(0, 10, 1.0)
@@ -73,6 +73,42 @@ def test_overlapping_chunks_merge_with_the_strategy(strategy: MergeStrategy) -> 
     assert late is not None and late.action[0] == pytest.approx(3.0), (
         "beyond the old chunk only new steps exist"
     )
+
+
+@pytest.mark.parametrize("coefficient", [0.0, 0.01, 0.5])
+def test_temporal_ensemble_is_the_weighted_mean_of_every_prediction(coefficient: float) -> None:
+    """Four chunks, each one step later, all predict step 3 (and more): the step applied is ACT's
+    sum_i exp(-m i) a_i / sum_i exp(-m i) with i = 0 the oldest, however many merges built it."""
+    ex = ActionExecutor(MergeStrategy.TEMPORAL_ENSEMBLE, ensemble_coefficient=coefficient)
+    values = [1.0, 5.0, -2.0, 7.0]
+    for k, value in enumerate(values):
+        ex.add_chunk(*chunk(k * P, 8, value), chunk_stamp_ns=k, now_ns=k * P)
+    weights = np.exp(-coefficient * np.arange(len(values)))
+    step = ex.due(3 * P)
+    assert step is not None and step.predictions == 4
+    assert step.action[0] == pytest.approx(float(weights @ values / weights.sum()))
+    assert step.weight_sum == pytest.approx(float(weights.sum()))
+    beyond = ex.due(10 * P)  # chunk k covers steps k..k+7: only the last one reaches step 10
+    assert beyond is not None and beyond.predictions == 1 and beyond.action[0] == pytest.approx(7.0)
+
+
+def test_weighted_average_forgets_where_the_ensemble_remembers() -> None:
+    """The positive control of the test above: the fixed 0.3 / 0.7 fold of the same four chunks keeps
+    0.3^3 of the first prediction, not a quarter."""
+    ex = ActionExecutor(MergeStrategy.WEIGHTED_AVERAGE)
+    values = [1.0, 5.0, -2.0, 7.0]
+    for k, value in enumerate(values):
+        ex.add_chunk(*chunk(k * P, 8, value), chunk_stamp_ns=k, now_ns=k * P)
+    step = ex.due(3 * P)
+    folded = ((1.0 * 0.3 + 5.0 * 0.7) * 0.3 + -2.0 * 0.7) * 0.3 + 7.0 * 0.7
+    assert step is not None and step.action[0] == pytest.approx(folded)
+    assert folded != pytest.approx(float(np.mean(values)))
+
+
+@pytest.mark.parametrize("coefficient", [-0.01, float("nan"), float("inf")])
+def test_a_bad_ensemble_coefficient_is_refused(coefficient: float) -> None:
+    with pytest.raises(ValueError, match="ensemble_coefficient"):
+        ActionExecutor(MergeStrategy.TEMPORAL_ENSEMBLE, ensemble_coefficient=coefficient)
 
 
 def test_unpaired_old_steps_inside_the_new_span_are_superseded() -> None:

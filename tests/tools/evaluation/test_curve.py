@@ -89,13 +89,17 @@ def test_a_finished_point_is_reused_only_with_the_same_settings(
              "placed": i == 0, "taken": t.target or "green", "duration_s": 9.0, "wall_s": 9.0, "error": None}
             for i, t in enumerate(suite.trials)]  # fmt: skip
     (point_dir / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    ran = ["--suite", "smoke", "--policy-path", str(model), "--chunk-request-threshold", "0.5"]
+    ran = ["--suite", "smoke", "--policy-path", str(model), "--chunk-request-threshold", "0.5",
+           "--lockstep-mode", "overlap"]  # fmt: skip
     settings = cli.outcome_settings(cli._parser().parse_args(ran), suite)
     (point_dir / cli.SETTINGS_FILE).write_text(json.dumps({"settings": settings, "commands": ["first"]}))
     curve = ["--run", str(tmp_path / "run"), "--suite", "smoke", "--out", str(tmp_path / "curve")]
-    assert main([*curve, "--chunk-request-threshold", "0.9"]) == 2
+    assert main([*curve, "--chunk-request-threshold", "0.9", "--lockstep-mode", "overlap"]) == 2
     assert "chunk_request_threshold=0.5 (now 0.9)" in capsys.readouterr().err
+    assert main([*curve, "--chunk-request-threshold", "0.5"]) == 2, "the point ran overlapping lockstep"
+    assert "lockstep_mode='overlap' (now 'exact')" in capsys.readouterr().err
     assert not (tmp_path / "curve" / "curve.json").exists()
-    assert main([*curve, "--chunk-request-threshold", "0.5"]) == 0  # the same settings: nothing runs again
+    # the same settings: nothing runs again
+    assert main([*curve, "--chunk-request-threshold", "0.5", "--lockstep-mode", "overlap"]) == 0
     points = json.loads((tmp_path / "curve" / "curve.json").read_text())["points"]
     assert [(p["step"], p["trials"], p["placed"]["k"]) for p in points] == [(1000, len(rows), 1)]

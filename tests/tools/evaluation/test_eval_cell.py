@@ -1,7 +1,8 @@
 """``vlacell eval`` end to end: real cells (every service a process) on the twin, in lockstep on the cell's clock.
 
 The scripted expert passes the smoke suite (one trial of each test), random actions fail a part of it (so the
-scoring can fail), an interrupted run resumes, the score does not depend on the machine's load, and the twin at
+scoring can fail), an interrupted run resumes, neither the score nor the trajectory depends on the machine's load
+(exact lockstep), and the twin at
 the reference's camera sizes (well below real time) still gets the cube into the box. Besides the smoke suite,
 a few trials each (the paper suite is a benchmark, not a test).
 """
@@ -159,14 +160,15 @@ def test_the_score_does_not_depend_on_the_machines_load(tmp_path: Path, scripted
     # of the machine from the cell (0.75 cores of 2 here; the cell's threads won the rest)
     assert sum(busy_s) > 0.6 * elapsed, f"the burners ran {busy_s} CPU s in {elapsed:.0f} s"
 
-    def outcome(out: Path) -> list[tuple[str, bool, bool, str | None]]:
-        return [
-            (r["key"], r["picked"], r["placed"], r["taken"]) for r in rows(out) if r["test"] in ("T1", "T6")
-        ]
+    def outcome(out: Path) -> list[tuple[Any, ...]]:
+        """Each trial's outcome and how it got there: in exact lockstep (the default) the same trajectory, so
+        the same duration to the tick and the same closest approach to 0.1 mm (as rows keep it)."""
+        return [(r["key"], r["picked"], r["placed"], r["taken"], r["duration_s"], r["approach_m"],
+                 r["closed_at_m"]) for r in rows(out) if r["test"] in ("T1", "T6")]  # fmt: skip
 
     idle = outcome(scripted)
     assert len(idle) == 2 and outcome(tmp_path / "loaded") == idle
-    assert all(placed for _, _, placed, _ in idle), "a positive control: they succeed"
+    assert all(row[2] for row in idle), "a positive control: they succeed"
 
 
 @pytest.mark.timeout(300)

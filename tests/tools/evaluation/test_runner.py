@@ -26,6 +26,20 @@ def test_the_chunk_request_threshold_reaches_the_robot_and_is_left_out_by_defaul
     assert eager.lockstep and default.lockstep
 
 
+def test_exact_lockstep_and_the_merge_strategy_reach_the_robot(tmp_path: Path) -> None:
+    suite = load_suite("smoke")
+    default = list(cell_plan(EvalOptions(suite=suite, out=tmp_path), 0).extra_args["robot"])
+    assert "--lockstep-exact" in default, "evaluation is exact unless told"
+    assert "--merge-strategy" not in default, "the robot's own default"
+    overlap = cell_plan(EvalOptions(suite=suite, out=tmp_path, lockstep_exact=False,
+                                    merge_strategy="temporal_ensemble"), 0)  # fmt: skip
+    robot = list(overlap.extra_args["robot"])
+    assert "--lockstep-exact" not in robot and overlap.lockstep
+    assert robot[robot.index("--merge-strategy") + 1] == "temporal_ensemble"
+    paced = list(cell_plan(EvalOptions(suite=suite, out=tmp_path, lockstep=False), 0).extra_args["robot"])
+    assert "--lockstep-exact" not in paced, "no lockstep, nothing to be exact about"
+
+
 @pytest.mark.parametrize(("text", "ok"), [("0.9", True), ("0", True), ("1", True), ("1.5", False),
                                           ("-0.1", False), ("nan", False), ("most", False)])  # fmt: skip
 def test_the_threshold_is_a_fraction(text: str, ok: bool, capsys: pytest.CaptureFixture[str]) -> None:
@@ -68,6 +82,8 @@ CHECKPOINT = ["--suite", "smoke", "--policy-path", "/ckpt", "--time-limit-s", "3
     (BASE, ["--no-lockstep"], "lockstep"),
     (BASE, ["--lockstep-budget-ms", "50"], "lockstep_budget_ms"),
     (BASE, ["--trials-per-case", "2"], "trials_per_case"),
+    (BASE, ["--merge-strategy", "temporal_ensemble"], "merge_strategy"),
+    (BASE, ["--lockstep-mode", "overlap"], "lockstep_mode"),
     ([*BASE, "--no-lockstep"], ["--parallel", "2"], "parallel"),  # paced to wall time, cells share the cores
 ])  # fmt: skip
 def test_a_resume_with_settings_that_change_the_outcome_is_refused(
@@ -128,7 +144,27 @@ def test_a_checkpoint_is_kept_as_its_absolute_path_and_an_edited_suite_is_anothe
     a, b = (cli.outcome_settings(parse([]), load_suite(str(tmp_path / n))) for n in ("a.yaml", "b.yaml"))
     assert cli.changed_settings(a, b) == ["trials_sha256"]
     assert cli.changed_settings(a, dict(a)) == [], "the same suite loaded twice is the same suite"
-    assert cli.changed_settings({}, a) == list(cli.OUTCOME_KEYS), "a key the old file lacks counts as changed"
+    # a key the old file lacks counts as changed, but for those added later, which it ran at their old value
+    assert cli.changed_settings({}, a) == [k for k in cli.OUTCOME_KEYS if k != "merge_strategy"]
+
+
+@pytest.mark.parametrize(("now", "refused"), [([], True), (["--lockstep-mode", "overlap"], False),
+                                              (["--merge-strategy", "weighted_average"], True)])  # fmt: skip
+def test_a_settings_file_from_before_the_later_keys_ran_overlapping_lockstep_and_the_robots_merge(
+    tmp_path: Path, now: list[str], refused: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Written before --lockstep-mode and --merge-strategy existed: its trials ran the overlapping lockstep and
+    the robot's default merge, so a resume must say so (the explicit default strategy is another setting)."""
+    out = tmp_path / "eval"
+    finished_run(out, [*BASE, "--lockstep-mode", "overlap"])
+    kept = json.loads((out / cli.SETTINGS_FILE).read_text())
+    for key in cli.LATER_KEYS:
+        del kept["settings"][key]
+    (out / cli.SETTINGS_FILE).write_text(json.dumps(kept))
+    argv = [*BASE, *(now if now[:1] != ["--merge-strategy"] else [*now, "--lockstep-mode", "overlap"])]
+    assert cli.main([*argv, "--out", str(out), "--resume"]) == (2 if refused else 0)
+    err = capsys.readouterr().err
+    assert ("would mix two runs" in err) is refused, err
 
 
 def test_an_unreadable_settings_file_is_refused_with_the_reason(

@@ -15,6 +15,7 @@ from vlacell.tools.evaluation.report import build, markdown, write_report
 from vlacell.tools.evaluation.scoring import (
     MIN_HOLD_S,
     Rate,
+    StampOrder,
     TrialScore,
     TrialWatch,
     approach_summary,
@@ -84,6 +85,15 @@ def test_samples_before_the_trial_start_are_ignored() -> None:
     watch = TrialWatch(trial("T1"), T0 + 10 * S)
     score = feed(watch, [*held("green", 1.0, 4.0), task(4.1, {"green": False}, {"green": True})])
     assert not score.picked and not score.placed
+
+
+@pytest.mark.parametrize(("limit_s", "placed"), [(4.0, False), (4.1, True)], ids=["after", "at-the-limit"])
+def test_samples_after_the_time_limit_are_ignored(limit_s: float, placed: bool) -> None:
+    """The cube lands at 4.1 s: with a 4 s limit the trial failed, whatever came in while it was being
+    stopped; the positive control, a limit at the landing, counts it."""
+    watch = TrialWatch(trial("T1"), T0, end_ns=T0 + round(limit_s * S))
+    score = feed(watch, [*held("green", 1.0, 4.0), task(4.1, {"green": False}, {"green": True})])
+    assert score.picked and score.placed is placed
 
 
 def test_the_trial_ends_early_once_the_cube_rests_in_the_box_and_nothing_is_held() -> None:
@@ -285,3 +295,72 @@ def test_the_report_shows_the_approach_where_it_was_measured() -> None:
     assert "| closest approach cm, median [min-max] | closed within 3 cm |" in md
     assert "| 2.0 [0.0-4.0] | 50.0 [" in md, md[:3000]
     assert "| 2.0 (+0.5) |" in md, "a trial's closed-at distance with its height"
+
+
+def test_the_stamp_order_releases_a_sample_once_every_stream_caught_up_ties_in_stream_order() -> None:
+    order = StampOrder(("task", "scene", "robot"))
+    order.add("robot", 5, "r5")
+    order.add("robot", 7, "r7")
+    order.add("task", 6, "t6")
+    assert order.ready() == [], "no scene yet: a scene of stamp <= 5 may still come"
+    order.add("scene", 5, "s5")
+    assert order.ready() == [("scene", "s5"), ("robot", "r5")], "the scene of an instant before its states"
+    assert order.newest("robot") == 7 and order.newest("scene") == 5
+    order.add("scene", 7, "s7")
+    assert order.ready() == [("task", "t6")], "up to the slowest stream (task at 6)"
+    order.add("task", 7, "t7")
+    assert order.ready() == [("task", "t7"), ("scene", "s7"), ("robot", "r7")]
+    order.add("robot", 9, "r9")
+    assert order.ready() == [] and order.flush() == [("robot", "r9")] and order.flush() == []
+
+
+def test_in_stamp_order_a_state_is_measured_against_the_scene_of_its_instant() -> None:
+    """The cube moves between two scenes; the state of 1.05 s arrives before the scene of 1.0 s. Fed in arrival
+    order it meets the old scene (20 cm off); through the stamp order the scene of its instant (on the cube)."""
+    t1 = trial("T1")
+    arrivals = [("scene", cubes_at(0.9, {"green": (0.3, 0.0, 0.02)})), ("robot", robot_at(1.05, (0.5, 0.0, 0.1))),
+                ("scene", cubes_at(1.0, {"green": (0.5, 0.0, 0.02)})), ("robot", robot_at(1.1, (0.5, 0.0, 0.1))),
+                ("task", task(1.1, {"green": False}))]  # fmt: skip
+    naive = TrialWatch(t1, T0)
+    naive.scene(arrivals[0][1])  # type: ignore[arg-type]
+    naive.robot(arrivals[1][1])  # type: ignore[arg-type]
+    assert naive.result().approach_m == pytest.approx(0.2), "the positive control: arrival order misleads"
+    ordered, order = TrialWatch(t1, T0), StampOrder(("task", "scene", "robot"))
+    for stream, item in arrivals[:4]:
+        order.add(stream, item.header.stamp_ns, item)
+    assert order.ready() == [], "no task sample yet"
+    order.add("task", arrivals[4][1].header.stamp_ns, arrivals[4][1])
+    released = order.ready() + order.flush()  # (the flush: the trial's end)
+    assert [s for s, _ in released] == ["scene", "scene", "robot", "task", "robot"]
+    for stream, sample in released:
+        getattr(ordered, stream)(sample)
+    assert ordered.result().approach_m == pytest.approx(0.0)
+
+
+def test_the_trial_ends_when_the_task_is_done_and_what_follows_does_not_count() -> None:
+    t1 = trial("T1")
+    watch = TrialWatch(t1, T0)
+    feed(watch, [*held("green", 1.0, 3.0), task(3.1, {"green": False}, {"green": True})])
+    done_at = 3.1 + t1.success_hold_s
+    watch.task(task(done_at, {"green": False}, {"green": True}))
+    assert watch.done() and watch.ended_ns == T0 + round(done_at * S)
+    watch.task(task(done_at + 0.5, {"green": False}, {"green": True}))  # while the episode is being stopped
+    watch.robot(robot_at(done_at + 0.2, (0.9, 0.9, 0.5)))
+    score = watch.result()
+    assert score.placed and score.duration_s == pytest.approx(done_at), "the trial's time ends at done"
+
+
+@pytest.mark.parametrize(("meta", "says"), [
+    ({"lockstep": True, "lockstep_mode": "exact", "lockstep_budget_ms": 50.0}, "exact lockstep (every chunk"),
+    ({"lockstep": True, "lockstep_mode": "overlap", "merge_strategy": "temporal_ensemble"},
+     "overlapping lockstep"),
+    ({"lockstep": False, "lockstep_mode": None}, "paced to wall time"),
+])  # fmt: skip
+def test_the_report_says_how_the_twin_kept_time_with_the_policy(meta: dict[str, Any], says: str) -> None:
+    suite = load_suite("smoke")
+    md = markdown(build(suite, rows_for("smoke", placed_every=1), {"policy": "scripted", **meta}))
+    line = next(ln for ln in md.splitlines() if ln.startswith("- the twin: "))
+    assert says in line and ("50 ms" in line) is (meta.get("lockstep_budget_ms") == 50.0)
+    assert (meta.get("merge_strategy") or "weighted_average") in line
+    old = markdown(build(suite, rows_for("smoke", placed_every=1), {"policy": "scripted"}))
+    assert "- the twin: " not in old, "a report from before says nothing rather than a guess"

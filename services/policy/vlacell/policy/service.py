@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 _EWMA_ALPHA = 0.2
 #: this many chunks in a row that arrive after their last step make the service unready
 UNUSABLE_CHUNKS_UNREADY = 3
+#: exact lockstep: how often (host s) the newest frame set and state are looked at while waiting for the instant
+EXACT_POLL_S = 0.002
 
 
 def mapping_problem(robot: ActionMapping, policy: ActionMapping, robot_source: str) -> str | None:
@@ -157,6 +159,12 @@ class PolicyService(Service):
         self._wanted, self._busy = asyncio.Event(), False
         #: when the standing chunk request arrived (the clock's ns): the earliest not yet answered by a chunk
         self._request_ns: int | None = None
+        #: exact lockstep: the instant the standing request asks to be observed at (its stamp, the cell's ns);
+        #: ``_exact`` whether the robot's last request asked for that (then only requests are answered)
+        self._observe_at_ns: int | None = None
+        self._exact = False
+        #: exact lockstep: the newest request instant answered (a re-ask of it that crossed the answer is dropped)
+        self._answered_ns = -1
         self._runner_lock = asyncio.Lock()
         self._warn = RateLimitedLog(log)
         self._subs: dict[str, Subscription[Any]] = {}
@@ -220,6 +228,8 @@ class PolicyService(Service):
         self.generation += 1
         self.chunks_in_generation = 0
         self._request_ns = None  # a request of the episode before is not this one's
+        self._observe_at_ns = None
+        self._answered_ns = -1
         if event.kind is EpisodeEventKind.STARTED:
             self.enabled = False
             async with self._runner_lock:
@@ -248,7 +258,9 @@ class PolicyService(Service):
                 self.enabled = self.settings.run_without_episode
 
     async def _on_robot_info(self, info: RobotInfo) -> None:
-        """Check the robot's action mapping against the policy's (once per change of the robot's)."""
+        """Learn whether the twin runs exact lockstep (then only requests are answered, from the first episode
+        on); check the robot's action mapping against the policy's (once per change of the robot's)."""
+        self._exact = info.lockstep_exact
         if info.action_mapping == self.robot_mapping:
             return
         self.robot_mapping = info.action_mapping
@@ -267,10 +279,18 @@ class PolicyService(Service):
             log.error("%s: no chunks are published", problem)
         self.mapping_problem = problem
 
-    async def _on_request(self, _request: ChunkRequest) -> None:
+    async def _on_request(self, request: ChunkRequest) -> None:
         self.requests += 1
+        self._exact = request.observe_at_stamp
         if self.enabled:
-            if self._request_ns is None:
+            if request.observe_at_stamp:
+                # exact lockstep: the twin holds its time at the request; a re-ask repeats the same stamp
+                stamp = request.header.stamp_ns
+                if stamp <= self._answered_ns:
+                    return  # answered already: the re-ask crossed the answer on its way
+                self._observe_at_ns = max(stamp, self._observe_at_ns or stamp)
+                self._request_ns = self._request_ns if self._request_ns is not None else stamp
+            elif self._request_ns is None:
                 self._request_ns = stamp_now_ns(self._clock)
             self._wanted.set()
 
@@ -360,8 +380,14 @@ class PolicyService(Service):
         if self.mapping_problem is not None:
             self._reject("action_mapping", self.mapping_problem)
             return False
+        observe_at = self._observe_at_ns
+        if self._exact and observe_at is None:
+            return True  # exact lockstep answers requests only (this was a retry with none standing)
         try:
-            await self._fresh_frame()
+            if observe_at is not None:
+                await self._observation_at(observe_at)
+            else:
+                await self._fresh_frame()
             policy_input, frames, age_ms = self.observe()
             observation_ns = stamp_now_ns(self._clock)
             request_ns = self._request_ns  # the standing request this observation answers (None: a retry)
@@ -369,7 +395,8 @@ class PolicyService(Service):
                 t0 = time.perf_counter()
                 start_ns = stamp_now_ns(self._clock)
                 output = await in_daemon_thread(self.runner.infer, policy_input)
-                if self.settings.added_latency_ms:  # a slower model's timing, in the cell's time
+                # a slower model's timing, in the cell's time (not while it is held: the lockstep budget is that)
+                if self.settings.added_latency_ms and observe_at is None:
                     await self._clock.sleep(self.settings.added_latency_ms / 1000)
                 end_ns = stamp_now_ns(self._clock)
                 self.latency["inference"].add((time.perf_counter() - t0) * 1000)
@@ -384,6 +411,10 @@ class PolicyService(Service):
             return True
         if request_ns is not None and self._request_ns == request_ns:
             self._request_ns = None  # answered, with any that came while it was computed
+        if observe_at is not None:
+            self._answered_ns = max(self._answered_ns, observe_at)
+            if self._observe_at_ns == observe_at:
+                self._observe_at_ns = None
         timing = ChunkTiming(frameset_stamp_ns=frames.header.stamp_ns, request_ns=request_ns,
                              observation_ns=observation_ns, inference_start_ns=max(observation_ns, start_ns),
                              inference_end_ns=max(observation_ns, start_ns, end_ns))  # fmt: skip
@@ -399,6 +430,35 @@ class PolicyService(Service):
                 self.stages.observe((until_ns - since_ns) / 1e6, stage=stage)
         self.latency["observation_to_publish"].add(age_ms + (time.perf_counter() - started) * 1000)
         return True
+
+    async def _observation_at(self, stamp_ns: int) -> None:
+        """Exact lockstep: wait until the newest frame set is complete and was captured at or after ``stamp_ns``
+        (every frame) and the newest robot state (and scene, for the scripted expert) is of that instant too; the
+        twin holds its time at the request, so these are the frames and state of that instant. Raises
+        :class:`Rejected` after ``exact_frame_wait_s`` of host time without them."""
+        frames_sub, state_sub = self._subs["camera.frames"], self._subs["robot.state"]
+        deadline = time.monotonic() + self.settings.exact_frame_wait_s
+        while True:
+            frames: FrameSet | None = frames_sub.latest
+            state: RobotState | None = state_sub.latest
+            captured = min((f.header.stamp_ns for f in frames.frames), default=-1) if frames else -1
+            at_instant = captured >= stamp_ns and state is not None and state.header.stamp_ns >= stamp_ns
+            if self.settings.uses_scene:  # the scripted expert reads the scene of that instant too
+                scene: SceneState | None = self._subs["sim.scene"].latest
+                at_instant = at_instant and scene is not None and scene.header.stamp_ns >= stamp_ns
+            if at_instant and frames is not None and frames.complete:
+                return
+            if time.monotonic() >= deadline:
+                if at_instant and frames is not None:  # the cameras' own reason (which one is stale)
+                    raise Rejected("incomplete", f"frame set incomplete: {frames.missing}")
+                have = (
+                    "no frame set"
+                    if frames is None
+                    else f"frames captured {(stamp_ns - captured) / 1e6:.0f} ms before"
+                )
+                raise Rejected("no_observation_at_request", f"{have} the request's instant "
+                               f"after {self.settings.exact_frame_wait_s:g} s")  # fmt: skip
+            await asyncio.sleep(EXACT_POLL_S)
 
     async def _fresh_frame(self) -> None:
         """Before an inference: unless the newest frame set arrived within ``fresh_frame_age_ms``, wait (at most

@@ -90,6 +90,13 @@ class PolicySettings(ServiceSettings):
         "arrived more than fresh_frame_age_ms ago: a chunk computed from an older capture reaches the robot after "
         "its first step's time and loses it; 0: serve the newest at once. Never while the twin holds the time",
     )
+    exact_frame_wait_s: float = Field(
+        default=10.0,
+        gt=0.0,
+        le=600.0,
+        description="exact lockstep (a request with observe_at_stamp): wait at most this long (host time) for "
+        "the frame set captured at the request's instant and the robot state of it, then reject and retry",
+    )
     fresh_frame_age_ms: float = Field(
         default=4.0,
         ge=0.0,

@@ -11,7 +11,16 @@ strategy                  merged action              use
 ``latest_only``           new                        most reactive
 ``average``               0.5 old + 0.5 new
 ``conservative``          0.7 old + 0.3 new          smoothest
+``temporal_ensemble``     every prediction of the    ACT's temporal ensembling: with
+                          step, weighted             re-planning every step or two, the
+                          ``exp(-m i)``, ``i = 0``   mean of all the chunks that predicted
+                          the oldest                 this step (``m`` = 0.01: near uniform)
 ========================  =========================  =====================================
+
+The first four fold the queued step and the new one with fixed weights, so a step predicted ``n`` times keeps
+``0.3^(n-1)`` of its first prediction under ``weighted_average``. ``temporal_ensemble`` keeps each step's sum of
+weights and count of predictions, so the merged action is exactly ``sum_i w_i a_i / sum_i w_i`` over every chunk
+that covered the step, as in ACT (Zhao et al. 2023), computed one chunk at a time.
 
 Queued steps inside the new chunk's time span that have no partner are superseded (removed). Steps whose time
 has passed before they were ever applied are dropped and counted. Thread-safe: chunks are added from the event
@@ -21,6 +30,7 @@ loop, steps are taken by the control thread; one lock guards the queue. Times ar
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 from dataclasses import dataclass
 from enum import StrEnum
@@ -38,9 +48,10 @@ class MergeStrategy(StrEnum):
     LATEST_ONLY = "latest_only"
     AVERAGE = "average"
     CONSERVATIVE = "conservative"
+    TEMPORAL_ENSEMBLE = "temporal_ensemble"
 
 
-#: (weight of the queued step, weight of the new step)
+#: (weight of the queued step, weight of the new step) of the fixed-weight strategies
 WEIGHTS: dict[MergeStrategy, tuple[float, float]] = {
     MergeStrategy.WEIGHTED_AVERAGE: (0.3, 0.7),
     MergeStrategy.LATEST_ONLY: (0.0, 1.0),
@@ -52,12 +63,29 @@ WEIGHTS: dict[MergeStrategy, tuple[float, float]] = {
 @dataclass(frozen=True)
 class Step:
     """One action step: its target time, its action vector, the observation stamp of its chunk and when that
-    chunk was received (ns, the caller's clock; None when the caller did not say)."""
+    chunk was received (ns, the caller's clock; None when the caller did not say). ``predictions``: how many
+    chunks predicted it; ``weight_sum``: the sum of their ensemble weights (``temporal_ensemble``)."""
 
     stamp_ns: int
     action: Action
     chunk_stamp_ns: int
     chunk_received_ns: int | None = None
+    predictions: int = 1
+    weight_sum: float = 1.0
+
+
+def merge(
+    strategy: MergeStrategy, queued: Step, new: Action, ensemble_coefficient: float
+) -> tuple[Action, int, float]:
+    """The action of ``queued`` merged with a newer prediction ``new`` of the same step; with the step's count of
+    predictions and sum of weights after it (see the module docstring)."""
+    predictions = queued.predictions + 1
+    if strategy is MergeStrategy.TEMPORAL_ENSEMBLE:
+        weight = math.exp(-ensemble_coefficient * queued.predictions)  # the new one is the n-th, from 0
+        total = queued.weight_sum + weight
+        return (queued.weight_sum * queued.action + weight * new) / total, predictions, total
+    w_old, w_new = WEIGHTS[strategy]
+    return w_old * queued.action + w_new * new, predictions, 1.0
 
 
 @dataclass(frozen=True)
@@ -74,11 +102,19 @@ class ActionExecutor:
     """Time-indexed action queue. See the module docstring for semantics and threading."""
 
     def __init__(
-        self, strategy: MergeStrategy = MergeStrategy.WEIGHTED_AVERAGE, request_threshold: float = 0.5
+        self,
+        strategy: MergeStrategy = MergeStrategy.WEIGHTED_AVERAGE,
+        request_threshold: float = 0.5,
+        ensemble_coefficient: float = 0.01,
     ) -> None:
+        """``ensemble_coefficient``: ``m`` of ``temporal_ensemble`` (1 / predictions; >= 0, 0 is the plain mean).
+        Raises ``ValueError`` for a threshold outside [0, 1] or a negative or non-finite coefficient."""
         if not 0.0 <= request_threshold <= 1.0:
             raise ValueError("request_threshold is a fraction of the chunk size in [0, 1]")
+        if not (math.isfinite(ensemble_coefficient) and ensemble_coefficient >= 0.0):
+            raise ValueError(f"ensemble_coefficient must be finite and >= 0, got {ensemble_coefficient}")
         self.strategy = strategy
+        self.ensemble_coefficient = ensemble_coefficient
         self.request_threshold = request_threshold
         self._lock = threading.Lock()
         self._steps: list[Step] = []  # sorted by stamp, all in the future of the current step
@@ -106,7 +142,6 @@ class ActionExecutor:
         if np.any(np.diff(stamps) <= 0) or not np.isfinite(acts).all():
             raise ValueError("chunk stamps must increase strictly and actions be finite")
         period = int(np.median(np.diff(stamps))) if len(stamps) > 1 else self._period_ns or 33_333_333
-        w_old, w_new = WEIGHTS[self.strategy]
         with self._lock:
             self._period_ns = period
             self._chunk_size = len(stamps)
@@ -126,13 +161,15 @@ class ActionExecutor:
             for stamp, action in zip(stamps.tolist(), acts, strict=True):
                 i = bisect.bisect_left(old_stamps, stamp - tolerance)
                 partner = old[i] if i < len(old) and abs(old[i].stamp_ns - stamp) <= tolerance else None
+                predictions, weight_sum = 1, 1.0
                 if partner is not None and i not in used:
                     used.add(i)
                     merged_count += 1
-                    action = w_old * partner.action + w_new * action
-                new_steps.append(
-                    Step(stamp, np.asarray(action, dtype=np.float64), chunk_stamp_ns, received_ns)
-                )
+                    action, predictions, weight_sum = merge(
+                        self.strategy, partner, action, self.ensemble_coefficient
+                    )
+                new_steps.append(Step(stamp, np.asarray(action, dtype=np.float64), chunk_stamp_ns,
+                                      received_ns, predictions, weight_sum))  # fmt: skip
             self._steps = sorted(outside + new_steps, key=lambda s: s.stamp_ns)
             return AddResult(len(new_steps), merged_count, dropped, len(old) - len(used))
 

@@ -162,7 +162,9 @@ class RobotService(Service):
         self.settings = settings
         self._host_clock = host_clock
         self.backend = backend if backend is not None else make_backend(settings.backend)
-        self.executor = ActionExecutor(settings.merge_strategy, settings.chunk_request_threshold)
+        self.executor = ActionExecutor(
+            settings.merge_strategy, settings.chunk_request_threshold, settings.ensemble_coefficient
+        )
         self.loop: ControlLoop | None = None
         self.latest: RobotState | None = None
         self._pubs: dict[str, Publisher[Any]] = {}
@@ -187,6 +189,8 @@ class RobotService(Service):
         self._chunk_owner = ""  # the service whose chunk runs (the policy)
         self._fresh_after_ns: int | None = None
         self._awaiting_chunk = False  # a chunk request went out and no chunk was accepted since
+        #: exact lockstep: the stamp of the standing request (the instant the twin holds for its answer)
+        self._exact_request_ns: int | None = None
         self._last_request_host_ns = 0
         self._held_refresh_ns = 0
         self._rtf = RealTimeFactor()
@@ -202,6 +206,11 @@ class RobotService(Service):
         # the last refused target's reason and until when (host ns) it is shown in robot.state's safety_reasons;
         # written on the event loop, read on the control thread (one tuple assignment: atomic)
         self._refusal: tuple[str, int] | None = None
+
+    @property
+    def exact(self) -> bool:
+        """Exact lockstep: every request holds the cell's time until its answer (``lockstep_exact``)."""
+        return self.settings.lockstep and self.settings.lockstep_exact
 
     @property
     def sim(self) -> SimulatedCell | None:
@@ -363,6 +372,7 @@ class RobotService(Service):
         log.info("episode event: holding", extra={"episode": event.episode_id, "kind": str(event.kind),
                                                   "steps_dropped": dropped})  # fmt: skip
         self._fresh_after_ns = None
+        self._exact_request_ns = None
         self.episode_id = event.episode_id if event.kind is EpisodeEventKind.STARTED else None
         self._episode_owner = event.header.source
         if self.settings.lockstep and self.loop is not None:
@@ -370,13 +380,19 @@ class RobotService(Service):
             self.loop.set_realtime(event.kind is not EpisodeEventKind.STARTED)
         if event.kind is EpisodeEventKind.STARTED:
             self._publish_info()  # first in the episode's recording
-        if event.kind is EpisodeEventKind.STARTED and self.authority is ControlAuthority.POLICY:
+        sim = self.sim
+        resets = event.kind is EpisodeEventKind.STARTED and event.scenario is not None and sim is not None
+        if (
+            event.kind is EpisodeEventKind.STARTED
+            and self.authority is ControlAuthority.POLICY
+            and not (resets and self.exact)
+        ):
             # Ask the policy at once, and take only chunks computed from observations of this episode (a chunk
-            # that raced ahead of this event was refused: the request makes the policy answer again).
+            # that raced ahead of this event was refused: the request makes the policy answer again). Exact
+            # lockstep asks on the tick of the reset instead, so the first observation is the same every time.
             self._fresh_after_ns = self.latest.header.stamp_ns if self.latest is not None else 0
         if event.kind is not EpisodeEventKind.STARTED or event.scenario is None:
             return
-        sim = self.sim
         if sim is None:
             log.error(
                 "episode asks for a scenario but this robot is not the twin",
@@ -393,15 +409,26 @@ class RobotService(Service):
                 sim.reset_scenario(scenario)
                 self._next_camera_ns.clear()
                 self._next_scene_ns = 0
-                return backend.read_state().stamp_ns
+                stamp_ns = backend.read_state().stamp_ns
+                if self.exact and self.authority is ControlAuthority.POLICY:
+                    # here, not on the event loop: the first request goes out on this very tick
+                    self.executor.clear()
+                    with box.lock:
+                        box.chunk_mode = False
+                    self._awaiting_chunk = False
+                    self._exact_request_ns = None
+                    self._last_request_ns = self._last_request_host_ns = -(1 << 62)
+                    self._fresh_after_ns = stamp_ns
+                return stamp_ns
 
             future = box.run_on_control_thread(reset)
             reset_stamp_ns = await asyncio.wait_for(asyncio.wrap_future(future), 10.0)
-            # Chunks computed from frames of the old scene are refused; ask for one from the new scene.
-            self.executor.clear()
-            with box.lock:
-                box.chunk_mode = False
-            self._fresh_after_ns = reset_stamp_ns
+            if not self.exact:  # (exact lockstep did this on the control thread, at the reset's tick)
+                # Chunks computed from frames of the old scene are refused; ask for one from the new scene.
+                self.executor.clear()
+                with box.lock:
+                    box.chunk_mode = False
+                self._fresh_after_ns = reset_stamp_ns
             self.episode_resets += 1
             log.info(
                 "twin reset for the episode", extra={"episode": event.episode_id, "seed": sim.scenario_seed}
@@ -410,6 +437,9 @@ class RobotService(Service):
             log.error(
                 "episode scenario refused", extra={"episode": event.episode_id, "error": str(exc)[:500]}
             )
+            if self.exact and self.authority is ControlAuthority.POLICY and self._fresh_after_ns is None:
+                # the episode runs on the current scene: ask the policy, as without a scenario
+                self._fresh_after_ns = self.latest.header.stamp_ns if self.latest is not None else 0
 
     def _refuse(self, reason: str, detail: str, **fields: Any) -> None:
         self.chunks_refused[reason] = self.chunks_refused.get(reason, 0) + 1
@@ -457,6 +487,17 @@ class RobotService(Service):
         assert self.loop is not None
         # Steps are timed on the backend's clock (the twin's simulated time tracks wall time in realtime mode).
         now = self.latest.header.stamp_ns if self.latest is not None else chunk.observation_stamp_ns
+        if self.exact:
+            request_ns = self._exact_request_ns
+            if request_ns is None:
+                self._refuse("unrequested", "exact lockstep queues only the answer to the standing request")
+                return
+            if chunk.observation_stamp_ns < request_ns:
+                self._refuse("before_request", "computed from an observation older than the request it answers",
+                             observation_ns=chunk.observation_stamp_ns, request_ns=request_ns)  # fmt: skip
+                return
+            # the time is held at the request: queue the chunk as if it came the latency budget later
+            now = request_ns + round(self.settings.lockstep_budget_ms * 1e6)
         horizon_ns = round(self.settings.max_queue_horizon_s * 1e9)
         within = chunk.target_stamps_ns <= now + horizon_ns
         if not bool(within[0]):
@@ -487,6 +528,7 @@ class RobotService(Service):
         if result.dropped_past:
             log.info("chunk steps already past dropped", extra={"dropped": result.dropped_past})
         self._awaiting_chunk = False
+        self._exact_request_ns = None
         self._chunk_owner = chunk.header.source
         box = self._box()
         with box.lock:
@@ -511,6 +553,7 @@ class RobotService(Service):
                 action_mapping=self.settings.action_mapping,
                 action_names=tuple(self.settings.action_names),
                 control_period_s=self.backend.control_period_s,
+                lockstep_exact=self.exact,
             )
         )
 
@@ -547,6 +590,7 @@ class RobotService(Service):
             box.hold = True
         self._fresh_after_ns = None
         self._awaiting_chunk = False
+        self._exact_request_ns = None
         return dropped
 
     def _lost(self, why: str) -> None:
@@ -561,12 +605,15 @@ class RobotService(Service):
     def _lockstep_hold(self, now: int) -> bool:
         """Hold the cell's time at ``now``: the policy was asked for a chunk, none came, the queue has no step
         left, and ``lockstep_budget_ms`` of simulated time passed since the request (the latency the policy is
-        granted). A twin waiting for the first chunk of an episode holds too; an e-stop never waits."""
+        granted). Exact lockstep: from the request's tick on, whatever is queued. A twin waiting for the first
+        chunk of an episode holds too; an e-stop never waits."""
         loop = self.loop
         if loop is None or loop.estop_reason or not self._awaiting_chunk:
             return False
         if self._fresh_after_ns is None and loop.mode is not ControlMode.CHUNK:
             return False
+        if self.exact:
+            return self._exact_request_ns is not None and now >= self._exact_request_ns
         if self.executor.remaining_steps(now) > 0:
             return False
         return now >= self._last_request_ns + round(self.settings.lockstep_budget_ms * 1e6)
@@ -587,7 +634,8 @@ class RobotService(Service):
             self._held_refresh_ns = host_now
             self._pubs["state"].put(self.latest)
             self._publish_twin(now, sim, force=True)
-        self._maybe_request_chunk(now)
+        if self._maybe_request_chunk(now) and self.exact and sim is not None:
+            self._publish_twin(now, sim, force=True)  # a re-ask: the frames it is answered from, once more
 
     # -- publishing (control thread) -------------------------------------------------------------------
 
@@ -642,11 +690,12 @@ class RobotService(Service):
                 self._rtf_warn.warning("rtf", "the twin runs below real time: the cell's time is its simulated "
                                        "time, so behaviour is unchanged, but episodes take longer",
                                        real_time_factor=round(rtf, 2))  # fmt: skip
-        self._maybe_request_chunk(now)
+        requested = self._maybe_request_chunk(now)
         sim = self.sim
         if sim is None:
             return
-        self._publish_twin(now, sim, force=False)
+        # exact lockstep: the cameras at the request's instant, the observation its answer is computed from
+        self._publish_twin(now, sim, force=requested and self.exact)
 
     def _publish_twin(self, now: int, sim: SimulatedCell, *, force: bool) -> None:
         """Control thread: the twin's cameras, scene and task signals at ``now``: each when its period came round,
@@ -675,11 +724,13 @@ class RobotService(Service):
             grasped, in_box = sim.task_signals()
             task_pub.put(TaskStatus(header=task_pub.header(stamp_ns=now), grasped=grasped, in_box=in_box))
 
-    def _maybe_request_chunk(self, now: int) -> None:
+    def _maybe_request_chunk(self, now: int) -> bool:
+        """Control thread: ask the policy for a chunk when the queue ran low (or a reset wants a fresh one), at
+        most once per request interval of simulated or host time. Whether a request went out."""
         assert self.loop is not None
         waiting_fresh = self._fresh_after_ns is not None  # after a reset: ask until a post-reset chunk came
         if not waiting_fresh and (self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now)):
-            return
+            return False
         new_chunk = self.chunks_received != self._last_chunk_seen
         interval_ns = self.settings.chunk_request_interval_ms * 1_000_000
         host_now = self._host_clock.monotonic_ns()
@@ -690,15 +741,19 @@ class RobotService(Service):
             and now - self._last_request_ns < interval_ns
             and host_now - self._last_request_host_ns < interval_ns
         ):
-            return
+            return False
         self._last_chunk_seen = self.chunks_received
         self._last_request_ns = now
         self._last_request_host_ns = host_now
         self._awaiting_chunk = True
+        if self.exact:
+            self._exact_request_ns = now
         pub = self._pubs["request"]
         pub.put(ChunkRequest(header=pub.header(stamp_ns=now), remaining_steps=self.executor.remaining_steps(now),
                              remaining_s=self.executor.remaining_s(now),
-                             last_chunk_stamp_ns=self.executor.current_chunk_stamp_ns()))  # fmt: skip
+                             last_chunk_stamp_ns=self.executor.current_chunk_stamp_ns(),
+                             observe_at_stamp=self.exact))  # fmt: skip
+        return True
 
     # -- health ---------------------------------------------------------------------------------------
 

@@ -32,7 +32,15 @@ class RobotSettings(ServiceSettings):
     limits: SafetyLimits = SafetyLimits()
     action_names: tuple[str, ...] = REFERENCE_ACTION_NAMES
     action_mapping: ActionMapping = ActionMapping()
-    merge_strategy: MergeStrategy = MergeStrategy.WEIGHTED_AVERAGE
+    merge_strategy: MergeStrategy = Field(
+        default=MergeStrategy.WEIGHTED_AVERAGE, description="how overlapping chunk steps are combined"
+    )
+    ensemble_coefficient: float = Field(
+        default=0.01,
+        ge=0.0,
+        le=10.0,
+        description="temporal_ensemble: the weight of a step's i-th prediction is exp(-m i), oldest i = 0",
+    )
     chunk_request_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
     chunk_request_interval_ms: int = Field(default=250, gt=0, description="re-ask at most this often")
     realtime: bool = Field(default=True, description="pace the twin's simulated clock to wall time")
@@ -59,11 +67,18 @@ class RobotSettings(ServiceSettings):
         description="twin: inside episodes run as fast as the cores allow and hold the simulated time while a "
         "requested chunk is late (evaluation, data collection); paced to wall time between episodes",
     )
+    lockstep_exact: bool = Field(
+        default=False,
+        description="lockstep: hold the simulated time at every chunk request until its answer is queued, and "
+        "queue it as if it came lockstep_budget_ms later: one scene and policy give one trajectory, whatever the "
+        "host's speed (off: the policy computes while the twin runs on, holding only when the queue runs dry)",
+    )
     lockstep_budget_ms: float = Field(
         default=0.0,
         ge=0.0,
         le=60_000,
-        description="lockstep: simulated time a request may take before the hold",
+        description="lockstep: simulated time a request may take (exact: the latency every chunk is given; "
+        "off: the time the twin runs on before it holds)",
     )
     lockstep_timeout_s: float = Field(
         default=30.0, gt=0.0, le=3600, description="lockstep: host seconds to hold before going on regardless"

@@ -164,15 +164,20 @@ class ChunkRequest(Message):
     """The robot's action executor asks for a new chunk: its queue fell below the threshold fraction.
 
     ``remaining_steps`` are still queued, ``remaining_s`` of motion; ``last_chunk_stamp_ns`` identifies the chunk
-    being executed (its observation stamp), 0 if none.
+    being executed (its observation stamp), 0 if none. ``observe_at_stamp`` (v2; exact lockstep): the twin holds
+    its time at ``header.stamp_ns`` until the answer comes, and renders its cameras at that instant; answer from
+    the frame set captured then and the robot state of that instant, not from whatever arrived last (a chunk
+    from an older observation is refused).
     """
 
     SCHEMA = "vlacell.robot.ChunkRequest"
-    VERSION = 1
+    VERSION = 2
+    READS_VERSIONS = frozenset({1})
 
     remaining_steps: int = Field(ge=0, le=MAX_CHUNK_STEPS * 2)
     remaining_s: float = Field(ge=0.0, le=3600.0)
     last_chunk_stamp_ns: int = Field(ge=0, le=MAX_STAMP_NS)
+    observe_at_stamp: bool = False
 
 
 @register
@@ -182,16 +187,19 @@ class RobotInfo(Message):
 
     ``backend``: the registry name (``mujoco``, ``ur_rtde``); ``action_mapping``: the m/s and rad/s per unit of
     normalised action, the gripper threshold and openings, and the frame the robot reads twist actions in;
-    ``control_period_s``: seconds between control ticks.
+    ``control_period_s``: seconds between control ticks. ``lockstep_exact`` (v2): the twin holds its time at
+    every chunk request until the answer (a policy then answers requests only: see ``ChunkRequest``).
     """
 
     SCHEMA = "vlacell.robot.RobotInfo"
-    VERSION = 1
+    VERSION = 2
+    READS_VERSIONS = frozenset({1})
 
     backend: str = Field(min_length=1, max_length=64)
     action_mapping: ActionMapping
     action_names: tuple[str, ...] = Field(min_length=1, max_length=64)
     control_period_s: float = Field(gt=0.0, le=10.0)
+    lockstep_exact: bool = False
 
 
 @register

@@ -7,7 +7,8 @@
 The plan (:mod:`.distribution`) is drawn first and written to ``OUT/plan.yaml`` (an evaluation suite: ``vlacell
 eval --suite OUT/plan.yaml`` would run the same scenes), with the arguments in ``OUT/collect.json``; ``--resume``
 refuses arguments that would draw a different plan. Every episode runs through the same cells as ``vlacell
-eval`` (robot on the twin in lockstep, as fast as the cores allow; camera; the scripted expert; the recorder)
+eval`` (robot on the twin in exact lockstep, as fast as the cores allow, so a plan gives the same episodes on
+any host; camera; the scripted expert; the recorder)
 and is stopped as ``success`` when the cube ended in the box, else ``failure``: failed episodes are kept, marked
 in their metadata and in ``OUT/trials.jsonl`` (``vlacell export`` leaves them out unless asked). A progress line
 with the ETA is printed per episode.

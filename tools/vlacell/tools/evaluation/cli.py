@@ -7,7 +7,8 @@ through real cells on the twin and write the report.
     vlacell eval --suite paper --only T1 --out e && vlacell eval --suite paper --out e --resume  # T1 first
 
 ``--out`` keeps the settings that decide a trial's outcome in ``eval.json`` (:data:`OUTCOME_KEYS`: the suite's
-trials, the policy, the limits, the cameras, the robot's re-planning); ``--resume`` with other settings is
+trials, the policy, the limits, the cameras, the robot's re-planning and chunk merging, exact or overlapping
+lockstep); ``--resume`` with other settings is
 refused, so one report never mixes two runs. ``--only`` may change between runs, and ``--parallel`` in lockstep.
 A directory from before ``eval.json`` resumes with a warning (its trials' settings cannot be checked).
 
@@ -31,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from vlacell.robot.executor import MergeStrategy
 from vlacell.tools.cli import say
 from vlacell.tools.evaluation.plan import Suite, SuiteError, load_suite
 from vlacell.tools.evaluation.report import build, place_rate, write_report
@@ -39,7 +41,12 @@ from vlacell.tools.stopping import stop_like_ctrl_c
 
 #: the settings of ``eval.json`` that decide a trial's outcome: ``--resume`` refuses other values
 OUTCOME_KEYS = ("suite", "trials_sha256", "policy", "seed", "trials_per_case", "time_limit_s", "camera_size",
-                "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold", "parallel")  # fmt: skip
+                "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold", "parallel",
+                "merge_strategy", "lockstep_mode")  # fmt: skip
+#: keys added to :data:`OUTCOME_KEYS` after eval.json existed, with the value a directory without them ran with
+LATER_KEYS: dict[str, Any] = {"merge_strategy": None, "lockstep_mode": "overlap"}
+#: ``--lockstep-mode``: exact (every request holds the twin's time until its answer), or overlap
+LOCKSTEP_MODES = ("exact", "overlap")
 SETTINGS_FILE = "eval.json"
 
 
@@ -57,12 +64,16 @@ def outcome_settings(args: argparse.Namespace, suite: Suite) -> dict[str, Any]:
             "lockstep_budget_ms": args.lockstep_budget_ms,
             "resize_images": args.resize_images if args.policy_path else None,
             "chunk_request_threshold": args.chunk_request_threshold,
-            "parallel": args.parallel if args.no_lockstep else None}  # fmt: skip
+            "parallel": args.parallel if args.no_lockstep else None,
+            "merge_strategy": args.merge_strategy,
+            "lockstep_mode": None if args.no_lockstep else args.lockstep_mode}  # fmt: skip
 
 
 def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
-    """The :data:`OUTCOME_KEYS` whose values differ, in that order (a key missing from ``before`` differs)."""
-    return [key for key in OUTCOME_KEYS if key not in before or before[key] != now[key]]
+    """The :data:`OUTCOME_KEYS` whose values differ, in that order. A key missing from ``before`` differs, but
+    for one of :data:`LATER_KEYS`, which an older file ran with at its default."""
+    missing = object()
+    return [key for key in OUTCOME_KEYS if before.get(key, LATER_KEYS.get(key, missing)) != now[key]]
 
 
 class SettingsMismatch(Exception):
@@ -140,9 +151,17 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--lockstep-budget-ms", type=float, default=0.0,
                         help="simulated time a chunk request may take before the twin holds its time")  # fmt: skip
     parser.add_argument("--no-lockstep", action="store_true", help="pace the twin to wall time instead")
+    parser.add_argument("--lockstep-mode", choices=LOCKSTEP_MODES, default="exact",
+                        help="exact (default): every chunk request holds the twin's time until its answer, which "
+                             "is queued --lockstep-budget-ms later, so a scene gives one trajectory on any host; "
+                             "overlap: the policy computes while the twin runs on, holding only when the queue "
+                             "runs dry (faster, but an outcome then depends on the host's timing)")  # fmt: skip
     parser.add_argument("--chunk-request-threshold", type=_fraction, metavar="F",
                         help="the robot asks for the next chunk when this fraction of the last one is left "
                              "(default 0.5; higher: re-plans more often, more inferences)")  # fmt: skip
+    parser.add_argument("--merge-strategy", choices=[m.value for m in MergeStrategy],
+                        help="how the robot combines overlapping chunks (default weighted_average; "
+                             "temporal_ensemble: ACT's mean over every chunk that predicted a step)")  # fmt: skip
     parser.add_argument("--ready-timeout-s", type=float, default=180.0)
     return parser
 
@@ -186,7 +205,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                           lockstep=not args.no_lockstep, lockstep_budget_ms=args.lockstep_budget_ms,
                           ready_timeout_s=args.ready_timeout_s, only=only,
                           resize_images=args.resize_images,
-                          chunk_request_threshold=args.chunk_request_threshold)  # fmt: skip
+                          chunk_request_threshold=args.chunk_request_threshold,
+                          merge_strategy=args.merge_strategy,
+                          lockstep_exact=args.lockstep_mode == "exact")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     done = read_done(results)
     jobs = [job for job in options.jobs() if job.key not in done]
@@ -224,7 +245,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "this_run_wall_s": round(time.monotonic() - started, 1),
             "rtf_median": round(statistics.median(factors), 2) if factors else None,
             "rtf_clock_median": round(statistics.median(rtfs), 2) if rtfs else None,
-            "camera_size": args.camera_size, "lockstep": not args.no_lockstep}  # fmt: skip
+            "camera_size": args.camera_size, "lockstep": not args.no_lockstep,
+            "lockstep_mode": settings["lockstep_mode"], "lockstep_budget_ms": args.lockstep_budget_ms,
+            "merge_strategy": args.merge_strategy}  # fmt: skip
     report = build(suite, rows, meta)
     paths = write_report(out, report)
     place = place_rate(rows)

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from vlacell.robot.executor import MergeStrategy
 from vlacell.tools.cli import say
 from vlacell.tools.evaluation import cli as eval_cli
 from vlacell.tools.evaluation.report import score_of
@@ -118,6 +119,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--resize-images", action="store_true", help="as vlacell eval --resize-images")
     parser.add_argument("--chunk-request-threshold", type=eval_cli._fraction,
                         help="as vlacell eval --chunk-request-threshold")  # fmt: skip
+    parser.add_argument("--merge-strategy", choices=[m.value for m in MergeStrategy],
+                        help="as vlacell eval --merge-strategy")  # fmt: skip
+    parser.add_argument("--lockstep-mode", choices=eval_cli.LOCKSTEP_MODES,
+                        help="as vlacell eval --lockstep-mode (default exact)")  # fmt: skip
     return parser
 
 
@@ -137,7 +142,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                      "--trials-per-case", str(args.trials_per_case)]  # fmt: skip
         for flag, value in (("--only", args.only), ("--camera-size", args.camera_size),
                             ("--time-limit-s", args.time_limit_s),
-                            ("--chunk-request-threshold", args.chunk_request_threshold)):  # fmt: skip
+                            ("--chunk-request-threshold", args.chunk_request_threshold),
+                            ("--merge-strategy", args.merge_strategy),
+                            ("--lockstep-mode", args.lockstep_mode)):  # fmt: skip
             if value is not None and value != "":
                 eval_argv += [flag, str(value)]
         if args.resize_images:

@@ -107,6 +107,24 @@ def _commands(meta: dict[str, Any]) -> str:
     )
 
 
+def _timing(meta: dict[str, Any]) -> str:
+    """How the twin kept time with the policy, and how the robot merged chunks (reports from before these were
+    recorded say nothing)."""
+    if "lockstep_mode" not in meta:
+        return ""
+    if not meta.get("lockstep"):
+        cell = "paced to wall time (the policy's real latency counts)"
+    elif meta["lockstep_mode"] == "exact":
+        cell = (f"exact lockstep (every chunk request holds the twin's time; its answer is queued "
+                f"{meta.get('lockstep_budget_ms') or 0:g} ms of cell time later)")  # fmt: skip
+    else:
+        cell = (
+            "overlapping lockstep (the policy computes while the twin runs on; outcomes depend on the host)"
+        )
+    merge = meta.get("merge_strategy") or "the robot's default (weighted_average)"
+    return f"- the twin: {cell}; chunks merged: {merge}"
+
+
 def markdown(report: dict[str, Any]) -> str:
     """``report.md``: the aggregates, then a table per test, then the trials."""
     meta = report["meta"]
@@ -114,7 +132,7 @@ def markdown(report: dict[str, Any]) -> str:
              f"- policy: {meta.get('policy')}; trials: {meta.get('trials_run')} run, {len(report['errors'])} "
              f"failed to run; host time in trials {meta.get('wall_s', 0) / 60:.1f} min; cell seconds per host "
              f"second (median per trial, resets included) {meta.get('rtf_median')}",
-             _commands(meta),
+             _commands(meta), *([_timing(meta)] if _timing(meta) else []),
              f"- rates in % with their 95 % Wilson interval [low-high]; the reference's figures "
              f"({report['reference_source']}) beside ours", "",
              "## Aggregates (as the paper: ID = T1, T3, T4; OOD = T2, T5, T8, T9)", "",

@@ -1,12 +1,14 @@
 """Running a suite through real cells: every trial an episode over the recorder's HTTP API, scored on the twin.
 
 Each cell is the whole stack as processes (robot on the twin, camera, policy, recorder) launched by
-:mod:`vlacell.tools.launch` on the cell's clock, in lockstep: the twin runs as fast as the cores allow and holds
-its time while a requested chunk is late, so a trial gives the same result on an idle or a loaded machine. Per
-trial: ``POST /episodes`` with the trial's scene and prompt (the twin resets to it, every topic is recorded to
-MCAP), then ``sim.task`` / ``sim.scene`` (and ``robot.state``, for how near the TCP came to the cube) are
-watched on the cell's clock until the task is done (:meth:`~.scoring.TrialWatch.done`) or the trial's time limit
-of cell time passed, then the episode is stopped
+:mod:`vlacell.tools.launch` on the cell's clock, in exact lockstep (``lockstep_exact``): the twin runs as fast as
+the cores allow, and at every chunk request it holds its time until the policy's answer, computed from the
+cameras rendered at the request's instant, is queued (``lockstep_budget_ms`` later in the cell's time). So a
+trial gives the same trajectory on an idle or a loaded machine. Per trial: ``POST /episodes`` with the trial's
+scene and prompt (the twin resets to it, every topic is recorded to MCAP), then ``sim.task`` / ``sim.scene``
+(and ``robot.state``, for how near the TCP came to the cube) are watched on the cell's clock, fed to the
+:class:`~.scoring.TrialWatch` in stamp order (:class:`~.scoring.StampOrder`), until the task is done
+(:meth:`~.scoring.TrialWatch.done`) or the trial's time limit of cell time passed, then the episode is stopped
 (``success`` / ``failure``). ``parallel`` cells run side by side (their own cell names and ports), taking trials
 from one queue.
 
@@ -26,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from vlacell.contracts.messages import ClockTick, Message, RobotState, SceneState, TaskStatus
 from vlacell.contracts.topics import CELL_CLOCK, ROBOT_STATE, SIM_SCENE, SIM_TASK, Delivery
@@ -34,7 +36,7 @@ from vlacell.core.bus import Bus, Received, Subscription
 from vlacell.core.cellclock import CellClock
 from vlacell.tools.episode import ApiError, call, http_text
 from vlacell.tools.evaluation.plan import Suite, Trial
-from vlacell.tools.evaluation.scoring import TrialWatch
+from vlacell.tools.evaluation.scoring import StampOrder, TrialWatch
 from vlacell.tools.launch import Cell, CellError, CellPlan, policy_action_mapping
 
 log = logging.getLogger(__name__)
@@ -64,6 +66,9 @@ class EvalOptions:
     time_limit_s: float | None = None
     camera_size: tuple[int, int] | None = None
     lockstep: bool = True
+    #: exact lockstep: every chunk request holds the twin's time until its answer (one scene, one trajectory);
+    #: False: the policy computes while the twin runs on, which holds only when the queue runs dry
+    lockstep_exact: bool = True
     lockstep_budget_ms: float = 0.0
     ready_timeout_s: float = 180.0
     only: tuple[str, ...] = ()
@@ -74,6 +79,8 @@ class EvalOptions:
     resize_images: bool = False
     #: the robot asks for the next chunk when this fraction of the last one is left (None: the robot's default)
     chunk_request_threshold: float | None = None
+    #: how the robot merges overlapping chunks (a :class:`MergeStrategy` value; None: the robot's default)
+    merge_strategy: str | None = None
 
     def jobs(self) -> list[Job]:
         """Every (trial, repetition) to run, in suite order (``only``: those tests)."""
@@ -116,8 +123,12 @@ def cell_plan(options: EvalOptions, index: int) -> CellPlan:
         robot += ["--backend", json.dumps({"type": "mujoco", "model": {"camera_sizes": sizes}})]
     if options.lockstep_budget_ms:
         robot += ["--lockstep-budget-ms", str(options.lockstep_budget_ms)]
+    if options.lockstep and options.lockstep_exact:
+        robot.append("--lockstep-exact")
     if options.chunk_request_threshold is not None:
         robot += ["--chunk-request-threshold", str(options.chunk_request_threshold)]
+    if options.merge_strategy is not None:
+        robot += ["--merge-strategy", options.merge_strategy]
     extra = {
         "robot": (*robot, *options.extra_args.get("robot", ())),
         "policy": (*policy_args(options), *options.extra_args.get("policy", ())),
@@ -284,14 +295,15 @@ class Worker:
             if _scene_matches(received.message, trial):
                 break
         start_ns = received.message.header.stamp_ns
-        watch = TrialWatch(trial, start_ns)
-        watch.scene(received.message)
         deadline_ns = start_ns + round(limit_s * 1e9)
+        watch = TrialWatch(trial, start_ns, end_ns=deadline_ns)  # what came after the limit does not count
+        watch.scene(received.message)
+        order = StampOrder(STREAMS)
         while self.clock.now_ns() < deadline_ns and not watch.done():
             if time.monotonic() - wall0 > wall_limit:
                 raise TimeoutError(f"the cell took over {wall_limit:.0f} s of host time for {limit_s:.0f} s")
-            await _drain(subs, watch, timeout_s=0.5)
-        await _drain(subs, watch, timeout_s=0.0)
+            await _drain(subs, order, watch, timeout_s=0.5)
+        await _finish(subs, order, watch, watch.ended_ns or deadline_ns, FINISH_WAIT_S)
         return watch
 
 
@@ -316,22 +328,51 @@ class _Watched:
     robot: Subscription[RobotState]
 
 
+#: the streams a trial is scored from, in the order samples of one instant are fed
+STREAMS = ("task", "scene", "robot")
+#: host seconds a trial's end waits for every stream to reach it
+FINISH_WAIT_S = 5.0
+
+
 def _m(value: float | None) -> float | None:
     """A distance for the result row: metres to 0.1 mm."""
     return None if value is None else round(value, 4)
 
 
-async def _drain(subs: _Watched, watch: TrialWatch, timeout_s: float) -> None:
-    """Feed every queued sample to ``watch`` (waiting up to ``timeout_s`` for the first task sample): the scenes
-    first, so the robot states are measured against the newest cube poses."""
+def _feed(watch: TrialWatch, released: list[tuple[str, object]]) -> None:
+    for stream, item in released:
+        if stream == "task":
+            watch.task(cast(TaskStatus, item))
+        elif stream == "scene":
+            watch.scene(cast(SceneState, item))
+        else:
+            watch.robot(cast(RobotState, item))
+
+
+async def _drain(subs: _Watched, order: StampOrder, watch: TrialWatch, timeout_s: float) -> None:
+    """Queue every sample that came (waiting up to ``timeout_s`` for a task sample first) and feed ``watch``
+    those the stamp order releases: each robot state measured against the scene of its instant, each scene
+    against the grasp of its instant, however the streams interleaved on arrival."""
     if timeout_s > 0 and (first := await next_within(subs.task, timeout_s)) is not None:
-        watch.task(first.message)
-    while (s := subs.scene.get_nowait()) is not None:
-        watch.scene(s.message)
-    while (r := subs.robot.get_nowait()) is not None:
-        watch.robot(r.message)
-    while (t := subs.task.get_nowait()) is not None:
-        watch.task(t.message)
+        order.add("task", first.message.header.stamp_ns, first.message)
+    streams: tuple[tuple[str, Subscription[Any]], ...] = (
+        ("task", subs.task), ("scene", subs.scene), ("robot", subs.robot)
+    )  # fmt: skip
+    for name, sub in streams:
+        while (got := sub.get_nowait()) is not None:
+            order.add(name, got.message.header.stamp_ns, got.message)
+    _feed(watch, order.ready())
+
+
+async def _finish(subs: _Watched, order: StampOrder, watch: TrialWatch, end_ns: int, wait_s: float) -> None:
+    """The trial's end at ``end_ns``: wait (at most ``wait_s`` of host time) until every stream reached it, so
+    nothing stamped within the trial is still on its way, then feed ``watch`` the rest."""
+    deadline = time.monotonic() + wait_s
+    while any((order.newest(name) or -1) < end_ns for name in STREAMS) and time.monotonic() < deadline:
+        await asyncio.sleep(0.02)
+        await _drain(subs, order, watch, timeout_s=0.0)
+    await _drain(subs, order, watch, timeout_s=0.0)
+    _feed(watch, order.flush())
 
 
 @dataclass

@@ -23,6 +23,7 @@ in these.
 
 from __future__ import annotations
 
+import heapq
 import math
 import statistics
 from collections.abc import Iterable, Sequence
@@ -46,10 +47,14 @@ Z95 = 1.959963984540054
 
 @dataclass
 class TrialWatch:
-    """Follows one trial's signals (feed :meth:`task` and :meth:`scene` in stamp order) and scores it."""
+    """Follows one trial's signals (feed :meth:`task`, :meth:`scene` and :meth:`robot` in stamp order, e.g.
+    through :class:`StampOrder`) and scores it. Samples stamped before ``start_ns``, after ``end_ns`` (the time
+    limit; None: none) or after the task was done (:meth:`done` became true: the trial ends there) are ignored:
+    what the cell did while the episode was being stopped does not count."""
 
     trial: Trial
     start_ns: int
+    end_ns: int | None = None
     _held_since: dict[str, int] = field(default_factory=dict)
     _held_long: set[str] = field(default_factory=set)
     taken: str | None = None
@@ -63,11 +68,20 @@ class TrialWatch:
     approach_m: float | None = None
     closed_at_m: float | None = None
     closed_above_m: float | None = None
+    #: the stamp of the task sample at which :meth:`done` became true
+    ended_ns: int | None = None
+
+    def _counts(self, stamp_ns: int) -> bool:
+        return (
+            stamp_ns >= self.start_ns
+            and (self.end_ns is None or stamp_ns <= self.end_ns)
+            and (self.ended_ns is None or stamp_ns <= self.ended_ns)
+        )
 
     def task(self, status: TaskStatus) -> None:
         """A ``sim.task`` sample (its stamp is the cell's time)."""
         now = status.header.stamp_ns
-        if now < self.start_ns:
+        if not self._counts(now):
             return
         self.last_ns = max(self.last_ns, now)
         for color, held in status.grasped.items():
@@ -85,10 +99,12 @@ class TrialWatch:
                 self._in_box_since.setdefault(color, now)
             else:
                 self._in_box_since.pop(color, None)
+        if self.ended_ns is None and self.done():
+            self.ended_ns = now
 
     def scene(self, scene: SceneState) -> None:
         """A ``sim.scene`` sample: is a held cube over the box?"""
-        if scene.header.stamp_ns < self.start_ns:
+        if not self._counts(scene.header.stamp_ns):
             return
         self._cubes = {o.color: o.position_m for o in scene.objects if o.kind == "cube"}
         box = next((o for o in scene.objects if o.kind == "box"), None)
@@ -107,7 +123,7 @@ class TrialWatch:
         """A ``robot.state`` sample: the TCP's horizontal distance to the cube (against the latest scene), and
         whether the gripper is closed there. Samples before the trial start or before its first scene are
         ignored."""
-        if state.header.stamp_ns < self.start_ns:
+        if not self._counts(state.header.stamp_ns):
             return
         opening_m = state.gripper_position_m
         self._widest_m = max(self._widest_m, opening_m)
@@ -166,6 +182,47 @@ class TrialWatch:
             closed_at_m=self.closed_at_m,
             closed_above_m=self.closed_above_m,
         )
+
+
+class StampOrder:
+    """Releases the samples of several streams in stamp order. Each stream arrives in its own stamp order, but how
+    the streams interleave on arrival is the host's doing; a sample goes out once every stream has shown one at
+    least as new (or at :meth:`flush`), ties in the order the streams were named. So a trial scored from the
+    same cell behaviour gives the same figures whatever the timing of its delivery. Not thread-safe (one
+    event loop)."""
+
+    def __init__(self, streams: tuple[str, ...]) -> None:
+        self._rank = {name: i for i, name in enumerate(streams)}
+        self._newest: dict[str, int] = {}
+        self._held: list[tuple[int, int, int, str, object]] = []
+        self._count = 0
+
+    def add(self, stream: str, stamp_ns: int, item: object) -> None:
+        """Queue ``item`` of ``stream`` (a name given at construction) stamped ``stamp_ns``."""
+        self._newest[stream] = max(stamp_ns, self._newest.get(stream, stamp_ns))
+        self._count += 1
+        heapq.heappush(self._held, (stamp_ns, self._rank[stream], self._count, stream, item))
+
+    def newest(self, stream: str) -> int | None:
+        """The newest stamp seen on ``stream`` (None before its first sample)."""
+        return self._newest.get(stream)
+
+    def ready(self) -> list[tuple[str, object]]:
+        """The samples every stream has caught up with, oldest first, as (stream, item)."""
+        if len(self._newest) < len(self._rank):
+            return []
+        mark = min(self._newest.values())
+        out = []
+        while self._held and self._held[0][0] <= mark:
+            _, _, _, stream, item = heapq.heappop(self._held)
+            out.append((stream, item))
+        return out
+
+    def flush(self) -> list[tuple[str, object]]:
+        """Every sample still held, oldest first (the end of the trial: nothing older will come)."""
+        out = [(stream, item) for _, _, _, stream, item in sorted(self._held)]
+        self._held.clear()
+        return out
 
 
 @dataclass(frozen=True)
