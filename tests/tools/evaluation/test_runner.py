@@ -149,7 +149,8 @@ def test_a_checkpoint_is_kept_as_its_absolute_path_and_an_edited_suite_is_anothe
 
 
 @pytest.mark.parametrize(("now", "refused"), [([], True), (["--lockstep-mode", "overlap"], False),
-                                              (["--merge-strategy", "weighted_average"], True)])  # fmt: skip
+                                              (["--merge-strategy", "weighted_average"], True),
+                                              (["--no-lockstep"], True)])  # fmt: skip
 def test_a_settings_file_from_before_the_later_keys_ran_overlapping_lockstep_and_the_robots_merge(
     tmp_path: Path, now: list[str], refused: bool, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -165,6 +166,20 @@ def test_a_settings_file_from_before_the_later_keys_ran_overlapping_lockstep_and
     assert cli.main([*argv, "--out", str(out), "--resume"]) == (2 if refused else 0)
     err = capsys.readouterr().err
     assert ("would mix two runs" in err) is refused, err
+
+
+def test_a_settings_file_from_before_the_later_keys_paced_to_wall_time_resumes_paced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Paced to wall time, an old directory had no lockstep mode at all: the same command goes on."""
+    out = tmp_path / "eval"
+    paced = [*BASE, "--no-lockstep"]
+    finished_run(out, paced)
+    kept = json.loads((out / cli.SETTINGS_FILE).read_text())
+    for key in cli.LATER_KEYS:
+        del kept["settings"][key]
+    (out / cli.SETTINGS_FILE).write_text(json.dumps(kept))
+    assert cli.main([*paced, "--out", str(out), "--resume"]) == 0, capsys.readouterr().err
 
 
 def test_an_unreadable_settings_file_is_refused_with_the_reason(

@@ -28,7 +28,7 @@ import shlex
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +43,12 @@ from vlacell.tools.stopping import stop_like_ctrl_c
 OUTCOME_KEYS = ("suite", "trials_sha256", "policy", "seed", "trials_per_case", "time_limit_s", "camera_size",
                 "lockstep", "lockstep_budget_ms", "resize_images", "chunk_request_threshold", "parallel",
                 "merge_strategy", "lockstep_mode")  # fmt: skip
-#: keys added to :data:`OUTCOME_KEYS` after eval.json existed, with the value a directory without them ran with
-LATER_KEYS: dict[str, Any] = {"merge_strategy": None, "lockstep_mode": "overlap"}
+#: keys added to :data:`OUTCOME_KEYS` after eval.json existed: the value a directory without them ran with, from
+#: its other settings (overlapping lockstep, or none when paced to wall time; the robot's default merge)
+LATER_KEYS: dict[str, Callable[[dict[str, Any]], Any]] = {
+    "merge_strategy": lambda before: None,
+    "lockstep_mode": lambda before: "overlap" if before.get("lockstep", True) else None,
+}
 #: ``--lockstep-mode``: exact (every request holds the twin's time until its answer), or overlap
 LOCKSTEP_MODES = ("exact", "overlap")
 SETTINGS_FILE = "eval.json"
@@ -73,7 +77,13 @@ def changed_settings(before: dict[str, Any], now: dict[str, Any]) -> list[str]:
     """The :data:`OUTCOME_KEYS` whose values differ, in that order. A key missing from ``before`` differs, but
     for one of :data:`LATER_KEYS`, which an older file ran with at its default."""
     missing = object()
-    return [key for key in OUTCOME_KEYS if before.get(key, LATER_KEYS.get(key, missing)) != now[key]]
+
+    def earlier(key: str) -> Any:
+        if key in before:
+            return before[key]
+        return LATER_KEYS[key](before) if key in LATER_KEYS else missing
+
+    return [key for key in OUTCOME_KEYS if earlier(key) != now[key]]
 
 
 class SettingsMismatch(Exception):
