@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import threading
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -192,8 +191,6 @@ class RobotService(Service):
         self._awaiting_chunk = False  # a chunk request went out and no chunk was accepted since
         #: exact lockstep: the stamp of the standing request (the instant the twin holds for its answer)
         self._exact_request_ns: int | None = None
-        #: the control thread's request (check and send) against the event loop's taking of a chunk
-        self._request_lock = threading.Lock()
         self._last_request_host_ns = 0
         self._held_refresh_ns = 0
         self._rtf = RealTimeFactor()
@@ -415,14 +412,13 @@ class RobotService(Service):
                 stamp_ns = backend.read_state().stamp_ns
                 if self.exact and self.authority is ControlAuthority.POLICY:
                     # here, not on the event loop: the first request goes out on this very tick
-                    with self._request_lock:
-                        self.executor.clear()
-                        with box.lock:
-                            box.chunk_mode = False
-                        self._awaiting_chunk = False
-                        self._exact_request_ns = None
-                        self._last_request_ns = self._last_request_host_ns = -(1 << 62)
-                        self._fresh_after_ns = stamp_ns
+                    self.executor.clear()
+                    with box.lock:
+                        box.chunk_mode = False
+                    self._awaiting_chunk = False
+                    self._exact_request_ns = None
+                    self._last_request_ns = self._last_request_host_ns = -(1 << 62)
+                    self._fresh_after_ns = stamp_ns
                 return stamp_ns
 
             future = box.run_on_control_thread(reset)
@@ -463,12 +459,6 @@ class RobotService(Service):
         return stamp + max(0, min(elapsed, round(self.backend.control_period_s * 1e9)))
 
     def _on_chunk(self, chunk: ActionChunk) -> None:
-        """Event loop: take a chunk, or refuse it (counted). Under the request lock: the control thread's check
-        for a request and its sending are never interleaved with a chunk being taken."""
-        with self._request_lock:
-            self._take_chunk(chunk)
-
-    def _take_chunk(self, chunk: ActionChunk) -> None:
         received_ns = self._cell_now_ns()
         if self.authority is not ControlAuthority.POLICY:
             self._refuse(
@@ -479,14 +469,16 @@ class RobotService(Service):
             self._refuse("no_episode", "no episode is running (queued motion only ever belongs to one)")
             return
         fresh_after = self._fresh_after_ns
-        if fresh_after is not None and chunk.observation_stamp_ns < fresh_after:
-            self.stale_chunks += 1
-            log.info(
-                "chunk from before the scene reset refused",
-                extra={"observation_ns": chunk.observation_stamp_ns},
-            )
-            self._last_request_ns = self._last_request_host_ns = -(1 << 62)  # ask again on the next tick
-            return
+        if fresh_after is not None:
+            if chunk.observation_stamp_ns < fresh_after:
+                self.stale_chunks += 1
+                log.info(
+                    "chunk from before the scene reset refused",
+                    extra={"observation_ns": chunk.observation_stamp_ns},
+                )
+                self._last_request_ns = self._last_request_host_ns = -(1 << 62)  # ask again on the next tick
+                return
+            self._fresh_after_ns = None
         if chunk.action_names != self.settings.action_names:
             self._refuse(
                 "action_names", f"action names {chunk.action_names} are not {self.settings.action_names}"
@@ -535,14 +527,12 @@ class RobotService(Service):
         self.unusable_in_a_row = 0
         if result.dropped_past:
             log.info("chunk steps already past dropped", extra={"dropped": result.dropped_past})
+        self._awaiting_chunk = False
+        self._exact_request_ns = None
         self._chunk_owner = chunk.header.source
         box = self._box()
         with box.lock:
-            box.chunk_mode = True  # first: the lockstep gate lets go only of a queued chunk in chunk mode
-        # a fresh chunk came (until one is queued, an episode start or reset goes on asking for one)
-        self._fresh_after_ns = None
-        self._awaiting_chunk = False
-        self._exact_request_ns = None
+            box.chunk_mode = True
         self.loop.wake()
 
     def _on_estop(self, command: EstopCommand) -> None:
@@ -620,12 +610,10 @@ class RobotService(Service):
         loop = self.loop
         if loop is None or loop.estop_reason or not self._awaiting_chunk:
             return False
-        if (
-            self.exact
-        ):  # held from the request on, until its answer is queued (not on the mode, set separately)
-            return self._exact_request_ns is not None and now >= self._exact_request_ns
         if self._fresh_after_ns is None and loop.mode is not ControlMode.CHUNK:
             return False
+        if self.exact:
+            return self._exact_request_ns is not None and now >= self._exact_request_ns
         if self.executor.remaining_steps(now) > 0:
             return False
         return now >= self._last_request_ns + round(self.settings.lockstep_budget_ms * 1e6)
@@ -738,12 +726,7 @@ class RobotService(Service):
 
     def _maybe_request_chunk(self, now: int) -> bool:
         """Control thread: ask the policy for a chunk when the queue ran low (or a reset wants a fresh one), at
-        most once per request interval of simulated or host time. Whether a request went out. Under the request
-        lock (see :meth:`_on_chunk`)."""
-        with self._request_lock:
-            return self._request_chunk(now)
-
-    def _request_chunk(self, now: int) -> bool:
+        most once per request interval of simulated or host time. Whether a request went out."""
         assert self.loop is not None
         waiting_fresh = self._fresh_after_ns is not None  # after a reset: ask until a post-reset chunk came
         if not waiting_fresh and (self.loop.mode.value != "chunk" or not self.executor.needs_chunk(now)):
