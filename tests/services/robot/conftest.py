@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import AsyncIterator
 from typing import Any
@@ -49,22 +50,31 @@ class Cell:
         pub.close()
 
 
-@pytest.fixture
-async def cell(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[Cell]:
+@contextlib.asynccontextmanager
+async def robot_process(endpoint: str, cell: str, processes: Processes, *args: str) -> AsyncIterator[Cell]:
+    """The robot service as a process in ``cell`` (more command-line ``args``), ready, and the test's side."""
     bus = Bus(listener(endpoint), cell=cell, service="tester")
     await bus.open()
     port = free_tcp_port()
     proc, log = processes.start(
         "-m", "vlacell.tools.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
-        "--http-port", str(port), "--log-level", "INFO", name="robot",
+        "--http-port", str(port), "--log-level", "INFO", *args, name="robot",
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
     await asyncio.to_thread(wait_http, f"{url}/readyz", proc=proc, log=log, timeout_s=60)
     await bus.wait_for_service("robot", timeout_s=10)
     c = Cell(bus, url)
     await asyncio.wait_for(c.state.get(), 10)
-    yield c
-    await bus.close()
+    try:
+        yield c
+    finally:
+        await bus.close()
+
+
+@pytest.fixture
+async def cell(endpoint: str, cell: str, processes: Processes) -> AsyncIterator[Cell]:
+    async with robot_process(endpoint, cell, processes) as c:
+        yield c
 
 
 def chunk_now(pub: Publisher[ActionChunk], now: int, n: int = 30) -> ActionChunk:

@@ -13,14 +13,13 @@ from collections.abc import AsyncIterator
 import numpy as np
 import pytest
 
-from tests.conftest import Processes, listener, wait_http
-from tests.services.robot.conftest import Cell
+from tests.conftest import Processes
+from tests.services.robot.conftest import Cell, robot_process
 from vlacell.contracts.messages import ActionChunk, ChunkRequest, EpisodeEvent, EpisodeEventKind
 from vlacell.contracts.reference import REFERENCE_ACTION_NAMES
 from vlacell.contracts.scenario import RandomScenario, ScenarioRequest
 from vlacell.contracts.topics import topic
-from vlacell.core.bus import Bus, Publisher, Subscription
-from vlacell.tools.buscheck import free_tcp_port
+from vlacell.core.bus import Publisher, Subscription
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -32,21 +31,21 @@ BUDGET_MS = 250  # the latency every chunk is given: its first step (100 ms) is 
 async def exact(endpoint: str, request: pytest.FixtureRequest, processes: Processes) -> AsyncIterator[Cell]:
     """A robot in exact lockstep (``cell`` here is the robot conftest's running robot, not a name)."""
     cell = "x" + str(abs(hash(request.node.nodeid)) % 10**8)
-    bus = Bus(listener(endpoint), cell=cell, service="tester")
-    await bus.open()
-    port = free_tcp_port()
-    proc, log = processes.start(
-        "-m", "vlacell.tools.cli", "robot", "--cell", cell, "--bus.connect", endpoint, "--no-bus.multicast-scouting",
-        "--http-port", str(port), "--log-level", "INFO", "--lockstep", "--no-realtime", "--lockstep-exact",
-        "--lockstep-budget-ms", str(BUDGET_MS), name="robot",
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{port}"
-    await asyncio.to_thread(wait_http, f"{url}/readyz", proc=proc, log=log, timeout_s=60)
-    await bus.wait_for_service("robot", timeout_s=10)
-    c = Cell(bus, url)
-    await asyncio.wait_for(c.state.get(), 10)
-    yield c
-    await bus.close()
+    args = ("--lockstep", "--no-realtime", "--lockstep-exact", "--lockstep-budget-ms", str(BUDGET_MS))
+    async with robot_process(endpoint, cell, processes, *args) as c:
+        yield c
+
+
+async def first_exact_request(cell: Cell, requests: Subscription[ChunkRequest], seed: int) -> ChunkRequest:
+    """Start an episode on a random scene and return its first exact request."""
+    events = cell.bus.publisher(topic("episode.events"))
+    scenario = ScenarioRequest(random=RandomScenario(seed=seed, n_cubes=1))
+    events.put(EpisodeEvent(header=events.header(), episode_id=f"ep-{seed}", kind=EpisodeEventKind.STARTED,
+                            task="t", scenario=scenario))  # fmt: skip
+    request = await next_request(requests)
+    while not request.observe_at_stamp:  # (a request from before the episode, if the twin asked one)
+        request = await next_request(requests)
+    return request
 
 
 def answer(pub: Publisher[ActionChunk], observation_ns: int, n: int = 20) -> ActionChunk:
@@ -79,14 +78,8 @@ async def test_every_request_holds_the_time_until_its_answer(exact: Cell) -> Non
     requests = exact.bus.subscribe(topic("robot.chunk_request"), depth=64)
     frames = exact.bus.subscribe(topic("camera.device"), depth=64)
     pub = exact.bus.publisher(topic("policy.actions"))
-    events = exact.bus.publisher(topic("episode.events"))
     await pub.wait_matched(timeout_s=10)
-    events.put(EpisodeEvent(header=events.header(), episode_id="ep-x", kind=EpisodeEventKind.STARTED, task="t",
-                            scenario=ScenarioRequest(random=RandomScenario(seed=3, n_cubes=1))))  # fmt: skip
-    first = await next_request(requests)
-    while not first.observe_at_stamp:  # (a request from before the episode, if the twin asked one)
-        first = await next_request(requests)
-    at = first.header.stamp_ns
+    at = (await first_exact_request(exact, requests, seed=3)).header.stamp_ns
     # the cameras were rendered at the request's instant: the observation its answer is computed from
     cameras: set[str] = set()
     while cameras != {"top", "side", "wrist"}:
@@ -138,14 +131,8 @@ async def test_a_chunk_nobody_asked_for_is_refused(exact: Cell) -> None:
     )
     requests = exact.bus.subscribe(topic("robot.chunk_request"), depth=64)
     pub = exact.bus.publisher(topic("policy.actions"))
-    events = exact.bus.publisher(topic("episode.events"))
     await pub.wait_matched(timeout_s=10)
-    events.put(EpisodeEvent(header=events.header(), episode_id="ep-y", kind=EpisodeEventKind.STARTED, task="t",
-                            scenario=ScenarioRequest(random=RandomScenario(seed=4, n_cubes=1))))  # fmt: skip
-    request = await next_request(requests)
-    while not request.observe_at_stamp:
-        request = await next_request(requests)
-    at = request.header.stamp_ns
+    at = (await first_exact_request(exact, requests, seed=4)).header.stamp_ns
     pub.put(answer(pub, at))
     state = await exact.latest()
     while state.applied_observation_stamp_ns != at:
